@@ -1,0 +1,114 @@
+"""Opt-in run-time value checks, reported through `jax.experimental.checkify`.
+
+Shapes and dtypes are checked at trace time by every function. Problems that only the values
+show (a singular frame, a non-unit quaternion, a non-rigid frame given to `invert_rigid`) cost
+a reduction to detect, so they are checked only inside `checked(fn)`:
+
+    >>> import jax, jax.numpy as jnp, jaxframes as jf
+    >>> err, T_cam_world = jax.jit(jf.checked(jf.invert))(jnp.zeros((4, 4)))
+    >>> err.get()  # doctest: +ELLIPSIS
+    'invert: the 3x3 block of T is singular...'
+
+Outside `checked`, the functions below add nothing to the traced program.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import functools
+import threading
+from collections.abc import Callable
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+from jax.experimental import checkify
+
+from ._numerics import eps
+
+__all__ = ["checked", "unit_quaternion", "invertible", "rigid"]
+
+_state = threading.local()
+
+
+def _enabled() -> bool:
+    return getattr(_state, "enabled", False)
+
+
+@contextlib.contextmanager
+def _checks_on():
+    previous = _enabled()
+    _state.enabled = True
+    try:
+        yield
+    finally:
+        _state.enabled = previous
+
+
+def checked(fn: Callable[..., Any]) -> Callable[..., tuple[checkify.Error, Any]]:
+    """Wraps `fn` so that jaxframes' value checks run and are reported.
+
+    The returned function has the signature of `fn` but returns `(error, result)`, exactly as
+    `jax.experimental.checkify.checkify(fn)` does: `error.get()` is `None` when every check
+    passed, otherwise the first failure's message; `error.throw()` raises it. The wrapper can be
+    `jax.jit`-ed and `jax.vmap`-ed. It checks:
+
+      * `invert`, `to_local`: the 3x3 block is singular to working precision;
+      * `invert_rigid`: the frame is not rigid (`is_rigid` is false);
+      * quaternion consumers (`quaternion.rotate`, `quaternion.to_matrix`,
+        `so3.from_quaternion`): the quaternion's norm differs from 1 by more than
+        `sqrt(eps)`.
+
+    Trace `fn` inside the wrapper: a function already jitted elsewhere keeps the program it was
+    traced with, so wrap the plain function and jit the wrapper.
+
+    Args:
+      fn: a function of arrays that calls jaxframes functions.
+
+    Returns:
+      A function returning `(checkify.Error, fn's output)`.
+    """
+
+    @functools.wraps(fn)
+    def with_checks(*args, **kwargs):
+        with _checks_on():
+            return fn(*args, **kwargs)
+
+    return checkify.checkify(with_checks, errors=checkify.user_checks)
+
+
+def _check(ok: jax.Array, message: str, **values: jax.Array) -> None:
+    checkify.check(jnp.all(ok), message, **values)
+
+
+def unit_quaternion(q: jax.Array, where: str) -> None:
+    """Checks `| |q| - 1 | <= sqrt(eps)` for every quaternion in `q`."""
+    if not _enabled():
+        return
+    norm = jnp.sqrt(jnp.sum(q * q, axis=-1))
+    bad = jnp.abs(norm - 1) > eps(q.dtype) ** 0.5
+    worst = jnp.max(jnp.where(bad, jnp.abs(norm - 1), 0))
+    _check(~bad, f"{where}: q is not a unit quaternion (| |q| - 1 | = {{worst}})", worst=worst)
+
+
+def invertible(singular: jax.Array, det: jax.Array, where: str) -> None:
+    """Checks that no frame's 3x3 block was found singular."""
+    if not _enabled():
+        return
+    first = jnp.min(jnp.where(singular, jnp.abs(det), jnp.inf))
+    _check(
+        ~singular,
+        f"{where}: the 3x3 block of T is singular to working precision (|det| = {{det}})",
+        det=first,
+    )
+
+
+def rigid(is_rigid: jax.Array, where: str) -> None:
+    """Checks that every frame passed the rigidity test."""
+    if not _enabled():
+        return
+    _check(
+        is_rigid,
+        f"{where}: T is not a rigid frame (R^T R != I, det R != 1 or last row "
+        "!= [0, 0, 0, 1]); use invert for general frames",
+    )

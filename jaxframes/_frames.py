@@ -1,0 +1,322 @@
+"""Homogeneous frames `T_a_b`, (..., 4, 4), from the seed's world and camera frames.
+
+`T_a_b` maps coordinates in frame `b` to coordinates in frame `a`: `p_a = T_a_b p_b`. A frame
+built from an origin `O_c` and axes `c1, c2, c3` written in world coordinates is
+`T_world_c = [[c1 c2 c3 O_c], [0 0 0 1]]` (seed eqs 8-12, 17, 26). The axes need not be
+orthonormal: `invert` and `to_local` solve the seed's linear system (eq 14); `invert_rigid` is
+the closed form `[[R^T, -R^T O_c], [0, 1]]` for orthonormal axes (eqs 16, 22, 25).
+
+The last row of every frame is `[0, 0, 0, 1]`. Functions read only the top 3x4 block and write
+the last row themselves, so a projective matrix with another last row is not a frame here.
+All products are element-wise formulas (see `_matrix`), which XLA fuses into one pass.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import jax
+import jax.numpy as jnp
+from jax.typing import ArrayLike, DTypeLike
+
+from . import _checking
+from ._matrix import adjugate3, det3, eye_like, matmul, matvec, transpose
+from ._numerics import eps
+from ._so3 import project
+from ._validation import align_batch, as_float_arrays, check_trailing_shape
+
+__all__ = [
+    "identity",
+    "frame",
+    "from_rotation_translation",
+    "rotation",
+    "translation",
+    "compose",
+    "apply",
+    "apply_direction",
+    "relative",
+    "invert",
+    "invert_rigid",
+    "to_local",
+    "is_rigid",
+    "orthonormalize",
+]
+
+
+def _frame_arg(T: ArrayLike, name: str = "T") -> jax.Array:
+    (T,) = as_float_arrays(**{name: T})
+    check_trailing_shape(T, name, (4, 4))
+    return T
+
+
+def _assemble(M: jax.Array, t: jax.Array) -> jax.Array:
+    """`[[M, t], [0, 0, 0, 1]]` from (..., 3, 3) and (..., 3) arrays of one batch shape."""
+    top = jnp.concatenate([M, t[..., None]], axis=-1)
+    bottom = jnp.broadcast_to(jnp.asarray([0, 0, 0, 1], dtype=top.dtype), top.shape[:-2] + (1, 4))
+    return jnp.concatenate([top, bottom], axis=-2)
+
+
+def identity(shape: int | Sequence[int] = (), dtype: DTypeLike | None = None) -> jax.Array:
+    """Identity frames.
+
+    Args:
+      shape: batch shape.
+      dtype: floating dtype; JAX's default float if None.
+
+    Returns:
+      (*shape, 4, 4) identity matrices.
+    """
+    shape = (shape,) if isinstance(shape, int) else tuple(shape)
+    dtype = jnp.zeros((), dtype=float if dtype is None else dtype).dtype
+    if not jnp.issubdtype(dtype, jnp.floating):
+        raise TypeError(f"dtype must be a floating dtype, got {dtype}")
+    return jnp.broadcast_to(jnp.eye(4, dtype=dtype), shape + (4, 4))
+
+
+def frame(origin: ArrayLike, axes: ArrayLike) -> jax.Array:
+    """The frame with origin `O_c` and axes `c1, c2, c3`, all in world coordinates.
+
+    `T_world_c = [[c1 c2 c3 O_c], [0 0 0 1]]` (seed eqs 8-11 and 17, 26): it maps coordinates in
+    the new frame to world coordinates, `p_world = O_c + p1 c1 + p2 c2 + p3 c3` (eq 12). The axes
+    may be any basis (not necessarily orthonormal, "non-Cartesian"); use `invert` for those and
+    `invert_rigid` only for orthonormal, right-handed axes.
+
+    Args:
+      origin: (..., 3) origin `O_c` in world coordinates.
+      axes: (..., 3, 3) axes in world coordinates, as COLUMNS: `axes[..., :, i]` is `c_{i+1}`.
+        Leading axes broadcast against `origin`.
+
+    Returns:
+      (..., 4, 4) frames `T_world_c`.
+    """
+    origin, axes = as_float_arrays(origin=origin, axes=axes)
+    check_trailing_shape(origin, "origin", (3,))
+    check_trailing_shape(axes, "axes", (3, 3))
+    return _assemble(*_broadcast_matrix_vector(axes, "axes", origin, "origin"))
+
+
+def _broadcast_matrix_vector(M, M_name, t, t_name):
+    M, t = align_batch((M, 2, M_name), (t, 1, t_name))
+    batch = jnp.broadcast_shapes(M.shape[:-2], t.shape[:-1])
+    return jnp.broadcast_to(M, batch + (3, 3)), jnp.broadcast_to(t, batch + (3,))
+
+
+def from_rotation_translation(R: ArrayLike, t: ArrayLike) -> jax.Array:
+    """The frame `[[R, t], [0, 1]]`: `p_a = R p_b + t` for `T_a_b`.
+
+    Args:
+      R: (..., 3, 3) rotation (or any linear) part.
+      t: (..., 3) translation; leading axes broadcast against `R`.
+
+    Returns:
+      (..., 4, 4) frames.
+    """
+    R, t = as_float_arrays(R=R, t=t)
+    check_trailing_shape(R, "R", (3, 3))
+    check_trailing_shape(t, "t", (3,))
+    return _assemble(*_broadcast_matrix_vector(R, "R", t, "t"))
+
+
+def rotation(T: ArrayLike) -> jax.Array:
+    """The 3x3 block of frames: their axes as columns (a rotation for rigid frames).
+
+    Args:
+      T: (..., 4, 4) frames.
+
+    Returns:
+      (..., 3, 3) matrices.
+    """
+    return _frame_arg(T)[..., :3, :3]
+
+
+def translation(T: ArrayLike) -> jax.Array:
+    """The translation column of frames: the origin of `b` in `a` coordinates for `T_a_b`.
+
+    Args:
+      T: (..., 4, 4) frames.
+
+    Returns:
+      (..., 3) vectors.
+    """
+    return _frame_arg(T)[..., :3, 3]
+
+
+def compose(T_a_b: ArrayLike, T_b_c: ArrayLike) -> jax.Array:
+    """The product `T_a_c = T_a_b @ T_b_c`.
+
+    Args:
+      T_a_b: (..., 4, 4) frames.
+      T_b_c: (..., 4, 4) frames; leading axes broadcast against `T_a_b`.
+
+    Returns:
+      (..., 4, 4) frames `T_a_c`.
+    """
+    T_a_b, T_b_c = as_float_arrays(T_a_b=T_a_b, T_b_c=T_b_c)
+    check_trailing_shape(T_a_b, "T_a_b", (4, 4))
+    check_trailing_shape(T_b_c, "T_b_c", (4, 4))
+    T_a_b, T_b_c = align_batch((T_a_b, 2, "T_a_b"), (T_b_c, 2, "T_b_c"))
+    M_ab, t_ab = T_a_b[..., :3, :3], T_a_b[..., :3, 3]
+    M_bc, t_bc = T_b_c[..., :3, :3], T_b_c[..., :3, 3]
+    return _assemble(matmul(M_ab, M_bc), matvec(M_ab, t_bc) + t_ab)
+
+
+def _apply_linear(T: jax.Array, x: jax.Array, x_name: str, with_translation: bool):
+    check_trailing_shape(T, "T", (4, 4))
+    check_trailing_shape(x, x_name, (3,))
+    T, x = align_batch((T, 2, "T"), (x, 1, x_name))
+    out = matvec(T[..., :3, :3], x)
+    return out + T[..., :3, 3] if with_translation else out
+
+
+def apply(T: ArrayLike, points: ArrayLike) -> jax.Array:
+    """Maps points: `p_a = T_a_b p_b`, i.e. `M p + t` (homogeneous `w = 1`, seed eq 28).
+
+    No homogeneous copy of the points is made.
+
+    Args:
+      T: (..., 4, 4) frames `T_a_b`.
+      points: (..., 3) points in frame `b`; leading axes broadcast against `T`, e.g. one frame
+        `(4, 4)` with `(N, 3)` points, or `(N, 4, 4)` with `(N, 3)`.
+
+    Returns:
+      (..., 3) points in frame `a`.
+    """
+    T, points = as_float_arrays(T=T, points=points)
+    return _apply_linear(T, points, "points", with_translation=True)
+
+
+def apply_direction(T: ArrayLike, directions: ArrayLike) -> jax.Array:
+    """Maps directions (homogeneous `w = 0`, seed eq 28): `M d`, translation ignored.
+
+    Args:
+      T: (..., 4, 4) frames `T_a_b`.
+      directions: (..., 3) directions in frame `b`; leading axes broadcast against `T`.
+
+    Returns:
+      (..., 3) directions in frame `a`.
+    """
+    T, directions = as_float_arrays(T=T, directions=directions)
+    return _apply_linear(T, directions, "directions", with_translation=False)
+
+
+def _general_inverse(T: jax.Array, where: str) -> jax.Array:
+    M, t = T[..., :3, :3], T[..., :3, 3]
+    det = det3(M)
+    # Hadamard's bound |det M| <= |c1| |c2| |c3| makes this ratio a scale-free measure of how
+    # far the axes are from linearly dependent; below a few eps the inverse is noise.
+    column_norms = jnp.sqrt(jnp.sum(M * M, axis=-2))
+    volume = column_norms[..., 0] * column_norms[..., 1] * column_norms[..., 2]
+    singular = ~(jnp.abs(det) > 8 * eps(T.dtype) * volume)
+    _checking.invertible(singular, det, where)
+    M_inv = adjugate3(M) / jnp.where(singular, jnp.nan, det)[..., None, None]
+    return _assemble(M_inv, -matvec(M_inv, t))
+
+
+def invert(T: ArrayLike) -> jax.Array:
+    """The inverse of any frame with an invertible 3x3 block (seed eq 14, remark after eq 16).
+
+    `[[M^-1, -M^-1 t], [0, 1]]` with `M^-1 = adj(M) / det(M)` in closed form (Cramer's rule),
+    exact for skewed and scaled axes too. For rigid frames `invert_rigid` is cheaper and equal.
+
+    A frame whose axes are linearly dependent to working precision
+    (`|det M| <= 8 eps |c1| |c2| |c3|`) has no inverse: every entry of its result is NaN, never
+    finite garbage. `jaxframes.checked` reports it.
+
+    Args:
+      T: (..., 4, 4) frames `T_a_b`.
+
+    Returns:
+      (..., 4, 4) frames `T_b_a`.
+    """
+    return _general_inverse(_frame_arg(T), "invert")
+
+
+def invert_rigid(T: ArrayLike) -> jax.Array:
+    """The closed-form inverse of a rigid frame: `[[R^T, -R^T t], [0, 1]]` (seed eqs 22, 25).
+
+    Assumes (does not check) that the 3x3 block is a rotation; for any other frame the result
+    is not the inverse. `jaxframes.checked` reports non-rigid input; `invert` handles general
+    frames.
+
+    Args:
+      T: (..., 4, 4) rigid frames `T_a_b`.
+
+    Returns:
+      (..., 4, 4) rigid frames `T_b_a`.
+    """
+    T = _frame_arg(T)
+    _checking.rigid(is_rigid(T), "invert_rigid")
+    R_t = transpose(T[..., :3, :3])
+    return _assemble(R_t, -matvec(R_t, T[..., :3, 3]))
+
+
+def relative(T_w_a: ArrayLike, T_w_b: ArrayLike) -> jax.Array:
+    """The frame of `b` seen from `a`: `T_a_b = inv(T_w_a) @ T_w_b`.
+
+    Uses the general inverse, so it is exact for any invertible frames; for rigid frames
+    `compose(invert_rigid(T_w_a), T_w_b)` gives the same result faster.
+
+    Args:
+      T_w_a: (..., 4, 4) frames of `a` in a common frame `w`.
+      T_w_b: (..., 4, 4) frames of `b` in `w`; leading axes broadcast against `T_w_a`.
+
+    Returns:
+      (..., 4, 4) frames `T_a_b`.
+    """
+    T_w_a, T_w_b = as_float_arrays(T_w_a=T_w_a, T_w_b=T_w_b)
+    check_trailing_shape(T_w_a, "T_w_a", (4, 4))
+    check_trailing_shape(T_w_b, "T_w_b", (4, 4))
+    return compose(_general_inverse(T_w_a, "relative"), T_w_b)
+
+
+def to_local(T: ArrayLike, points: ArrayLike) -> jax.Array:
+    """World -> frame coordinates by solving the seed's linear system (eq 14).
+
+    For `T = T_world_c = [[M, O_c], [0, 1]]` this solves `M p_c = p_world - O_c` (Cramer's rule,
+    closed form) for any invertible `M`, skewed axes included. Points of a singular frame are
+    NaN (see `invert`).
+
+    Args:
+      T: (..., 4, 4) frames `T_world_c`.
+      points: (..., 3) points in world coordinates; leading axes broadcast against `T`.
+
+    Returns:
+      (..., 3) points in frame `c`.
+    """
+    T, points = as_float_arrays(T=T, points=points)
+    check_trailing_shape(T, "T", (4, 4))
+    return _apply_linear(_general_inverse(T, "to_local"), points, "points", True)
+
+
+def is_rigid(T: ArrayLike, atol: float | None = None) -> jax.Array:
+    """Whether frames are rigid: `R^T R = I`, `det R > 0` and last row `[0, 0, 0, 1]`.
+
+    Args:
+      T: (..., 4, 4) frames.
+      atol: absolute tolerance on every entry of `R^T R - I` and of the last row; by default
+        `sqrt(eps)` of the dtype (1.5e-8 in float64, 3.5e-4 in float32).
+
+    Returns:
+      (...) booleans.
+    """
+    T = _frame_arg(T)
+    atol = eps(T.dtype) ** 0.5 if atol is None else atol
+    R = T[..., :3, :3]
+    eye = eye_like(R)
+    last = jnp.asarray([0, 0, 0, 1], dtype=T.dtype).reshape((1,) * (T.ndim - 2) + (4,))
+    orthonormal = jnp.all(jnp.abs(matmul(transpose(R), R) - eye) <= atol, axis=(-2, -1))
+    last_row = jnp.all(jnp.abs(T[..., 3, :] - last) <= atol, axis=-1)
+    return orthonormal & last_row & (det3(R) > 0)
+
+
+def orthonormalize(T: ArrayLike) -> jax.Array:
+    """The nearest rigid frame: the 3x3 block replaced by its nearest rotation, same origin.
+
+    Args:
+      T: (..., 4, 4) frames whose 3x3 block has rank at least 2.
+
+    Returns:
+      (..., 4, 4) rigid frames (see `so3.project`).
+    """
+    T = _frame_arg(T)
+    return _assemble(project(T[..., :3, :3]), T[..., :3, 3])

@@ -1,0 +1,86 @@
+"""Small fixed-size matrix algebra written as element-wise formulas on the last axes.
+
+On XLA CPU a batched `(N, 3, 3) @ (N, 3, 3)` dot or `jnp.linalg.inv` is several times slower
+than the same arithmetic spelled out element-wise, which XLA fuses into one pass over memory.
+These helpers spell it out. Shapes broadcast over leading axes only after
+`_validation.align_batch` has given the arguments a common rank.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+
+__all__ = [
+    "eye_like",
+    "matmul",
+    "matvec",
+    "transpose",
+    "det3",
+    "adjugate3",
+    "cross",
+    "dot",
+    "trace",
+]
+
+
+def eye_like(a: jax.Array) -> jax.Array:
+    """The identity matrix of `a`'s matrix size and dtype, with as many (unit) axes as `a`."""
+    n = a.shape[-1]
+    return jnp.eye(n, dtype=a.dtype).reshape((1,) * (a.ndim - 2) + (n, n))
+
+
+def matmul(a: jax.Array, b: jax.Array) -> jax.Array:
+    """`a @ b` for small matrices, as a sum of outer products of a's columns and b's rows."""
+    out = a[..., :, 0:1] * b[..., 0:1, :]
+    for k in range(1, a.shape[-1]):
+        out = out + a[..., :, k : k + 1] * b[..., k : k + 1, :]
+    return out
+
+
+def matvec(a: jax.Array, x: jax.Array) -> jax.Array:
+    """`a @ x` for a small matrix and a vector: `sum_k a[:, k] x[k]`."""
+    out = a[..., :, 0] * x[..., 0:1]
+    for k in range(1, a.shape[-1]):
+        out = out + a[..., :, k] * x[..., k : k + 1]
+    return out
+
+
+def transpose(a: jax.Array) -> jax.Array:
+    """Swaps the last two axes."""
+    return jnp.swapaxes(a, -1, -2)
+
+
+def dot(x: jax.Array, y: jax.Array) -> jax.Array:
+    """Inner product over the last axis, unrolled."""
+    out = x[..., 0] * y[..., 0]
+    for k in range(1, x.shape[-1]):
+        out = out + x[..., k] * y[..., k]
+    return out
+
+
+def cross(x: jax.Array, y: jax.Array) -> jax.Array:
+    """Cross product of `(..., 3)` vectors."""
+    x0, x1, x2 = x[..., 0], x[..., 1], x[..., 2]
+    y0, y1, y2 = y[..., 0], y[..., 1], y[..., 2]
+    return jnp.stack([x1 * y2 - x2 * y1, x2 * y0 - x0 * y2, x0 * y1 - x1 * y0], axis=-1)
+
+
+def trace(a: jax.Array) -> jax.Array:
+    """Trace of `(..., n, n)` matrices."""
+    return sum(a[..., i, i] for i in range(a.shape[-1]))
+
+
+def det3(a: jax.Array) -> jax.Array:
+    """Determinant of `(..., 3, 3)` matrices: the triple product of the columns."""
+    return dot(a[..., :, 0], cross(a[..., :, 1], a[..., :, 2]))
+
+
+def adjugate3(a: jax.Array) -> jax.Array:
+    """Adjugate of `(..., 3, 3)` matrices, so that `adjugate3(a) @ a == det3(a) * I`.
+
+    The rows of the adjugate are the cross products of pairs of columns of `a`
+    (Cramer's rule written with cross products).
+    """
+    c0, c1, c2 = a[..., :, 0], a[..., :, 1], a[..., :, 2]
+    return jnp.stack([cross(c1, c2), cross(c2, c0), cross(c0, c1)], axis=-2)

@@ -1,0 +1,248 @@
+"""The rigid-motion group SE(3) on homogeneous (..., 4, 4) frames.
+
+Tangent vectors are twists `xi = (v, omega)`, (..., 6), translation part FIRST (jaxlie, Sophus,
+manif, PyPose order). `hat(xi) = [[hat(omega), v], [0, 0]]` and
+`exp(xi) = [[so3.exp(omega), V(omega) v], [0, 1]]` with `V = so3.left_jacobian`. Perturbations
+are on the right: `retract(T, d) = T @ exp(d)`, `local(T0, T1) = log(inv(T0) @ T1)`.
+Jacobians: `exp(xi + d) ~= exp(xi) @ exp(Jr(xi) d)`, `exp(xi + d) ~= exp(Jl(xi) d) @ exp(xi)`.
+Formulas: Barfoot, "State Estimation for Robotics" (2017), section 7.1.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+from jax.typing import ArrayLike
+
+from . import _so3
+from ._frames import _assemble, _frame_arg, compose, invert_rigid
+from ._matrix import matmul, matvec
+from ._validation import align_batch, as_float_arrays, check_trailing_shape
+
+__all__ = [
+    "hat",
+    "vee",
+    "exp",
+    "log",
+    "adjoint",
+    "left_jacobian",
+    "right_jacobian",
+    "left_jacobian_inverse",
+    "right_jacobian_inverse",
+    "retract",
+    "local",
+    "interpolate",
+]
+
+
+def _twist_arg(xi: ArrayLike, name: str = "xi") -> jax.Array:
+    (xi,) = as_float_arrays(**{name: xi})
+    check_trailing_shape(xi, name, (6,))
+    return xi
+
+
+def hat(xi: ArrayLike) -> jax.Array:
+    """The 4x4 Lie-algebra matrices `[[hat(omega), v], [0, 0]]` of twists.
+
+    Args:
+      xi: (..., 6) twists `(v, omega)`.
+
+    Returns:
+      (..., 4, 4) matrices with zero last row.
+    """
+    xi = _twist_arg(xi)
+    top = jnp.concatenate([_so3.hat(xi[..., 3:]), xi[..., :3, None]], axis=-1)
+    return jnp.concatenate([top, jnp.zeros_like(top[..., :1, :])], axis=-2)
+
+
+def vee(Xi: ArrayLike) -> jax.Array:
+    """Inverse of `hat`: the twist `(v, omega)` of a 4x4 Lie-algebra matrix.
+
+    Args:
+      Xi: (..., 4, 4) matrices `[[hat(omega), v], [0, 0]]`.
+
+    Returns:
+      (..., 6) twists.
+    """
+    (Xi,) = as_float_arrays(Xi=Xi)
+    check_trailing_shape(Xi, "Xi", (4, 4))
+    return jnp.concatenate([Xi[..., :3, 3], _so3.vee(Xi[..., :3, :3])], axis=-1)
+
+
+def exp(xi: ArrayLike) -> jax.Array:
+    """Rigid frames of twists: `[[so3.exp(omega), Jl(omega) v], [0, 1]]`.
+
+    The translation uses the left Jacobian `V = Jl(omega)`, not the rotation, so a tiny
+    rotation with a huge translation keeps full relative accuracy.
+
+    Args:
+      xi: (..., 6) twists `(v, omega)`.
+
+    Returns:
+      (..., 4, 4) rigid frames.
+    """
+    xi = _twist_arg(xi)
+    v, omega = xi[..., :3], xi[..., 3:]
+    a, b, c = _so3._coefficients(omega, "abc")
+    theta_sq = jnp.sum(omega * omega, axis=-1, keepdims=True)
+    R = _so3._combine(omega, 1 - b * theta_sq, a, b)
+    V = _so3._combine(omega, a, b, c)
+    return _assemble(R, matvec(V, v))
+
+
+def log(T: ArrayLike) -> jax.Array:
+    """Twists of rigid frames, the inverse of `exp` for rotation angles in [0, pi].
+
+    `omega = so3.log(R)`, `v = Jl(omega)^-1 t` (closed form, finite up to and including pi).
+
+    Args:
+      T: (..., 4, 4) rigid frames.
+
+    Returns:
+      (..., 6) twists `(v, omega)`, `|omega|` in [0, pi].
+    """
+    T = _frame_arg(T)
+    omega = _so3.log(T[..., :3, :3])
+    v = matvec(_so3.left_jacobian_inverse(omega), T[..., :3, 3])
+    return jnp.concatenate([v, omega], axis=-1)
+
+
+def adjoint(T: ArrayLike) -> jax.Array:
+    """The adjoint matrices `Ad(T) = [[R, hat(t) R], [0, R]]`, so `Ad(T) xi = vee(T hat(xi) T^-1)`.
+
+    Args:
+      T: (..., 4, 4) rigid frames.
+
+    Returns:
+      (..., 6, 6) matrices acting on `(v, omega)` twists.
+    """
+    T = _frame_arg(T)
+    R, t = T[..., :3, :3], T[..., :3, 3]
+    top = jnp.concatenate([R, matmul(_so3.hat(t), R)], axis=-1)
+    bottom = jnp.concatenate([jnp.zeros_like(R), R], axis=-1)
+    return jnp.concatenate([top, bottom], axis=-2)
+
+
+def _q_block(xi: jax.Array) -> jax.Array:
+    """The upper-right block Q of the SE(3) left Jacobian (Barfoot 2017, eq 7.86)."""
+    v, omega = xi[..., :3], xi[..., 3:]
+    c, e, f = (x[..., None] for x in _so3._coefficients(omega, "cef"))
+    P, V = _so3.hat(omega), _so3.hat(v)
+    PV, VP = matmul(P, V), matmul(V, P)
+    PVP = matmul(PV, P)
+    return (
+        0.5 * V
+        + c * (PV + VP + PVP)
+        + e * (matmul(P, PV) + matmul(VP, P) - 3 * PVP)
+        + f * (matmul(PVP, P) + matmul(P, PVP))
+    )
+
+
+def _blocks(diagonal: jax.Array, upper: jax.Array) -> jax.Array:
+    """`[[diagonal, upper], [0, diagonal]]` from (..., 3, 3) blocks."""
+    top = jnp.concatenate([diagonal, upper], axis=-1)
+    bottom = jnp.concatenate([jnp.zeros_like(diagonal), diagonal], axis=-1)
+    return jnp.concatenate([top, bottom], axis=-2)
+
+
+def left_jacobian(xi: ArrayLike) -> jax.Array:
+    """Left Jacobian: `exp(xi + d) ~= exp(Jl(xi) d) @ exp(xi)`; `[[Jl(w), Q], [0, Jl(w)]]`.
+
+    Args:
+      xi: (..., 6) twists `(v, omega)`.
+
+    Returns:
+      (..., 6, 6) matrices.
+    """
+    xi = _twist_arg(xi)
+    return _blocks(_so3.left_jacobian(xi[..., 3:]), _q_block(xi))
+
+
+def right_jacobian(xi: ArrayLike) -> jax.Array:
+    """Right Jacobian `Jr(xi) = Jl(-xi)`: `exp(xi + d) ~= exp(xi) @ exp(Jr(xi) d)`.
+
+    Args:
+      xi: (..., 6) twists `(v, omega)`.
+
+    Returns:
+      (..., 6, 6) matrices.
+    """
+    return left_jacobian(-_twist_arg(xi))
+
+
+def left_jacobian_inverse(xi: ArrayLike) -> jax.Array:
+    """Inverse of the left Jacobian in closed form: `[[Jl^-1, -Jl^-1 Q Jl^-1], [0, Jl^-1]]`.
+
+    Args:
+      xi: (..., 6) twists `(v, omega)`, rotation angle below 2 pi.
+
+    Returns:
+      (..., 6, 6) matrices.
+    """
+    xi = _twist_arg(xi)
+    J_inv = _so3.left_jacobian_inverse(xi[..., 3:])
+    return _blocks(J_inv, -matmul(matmul(J_inv, _q_block(xi)), J_inv))
+
+
+def right_jacobian_inverse(xi: ArrayLike) -> jax.Array:
+    """Inverse of the right Jacobian, `Jr^-1(xi) = Jl^-1(-xi)`.
+
+    Args:
+      xi: (..., 6) twists `(v, omega)`, rotation angle below 2 pi.
+
+    Returns:
+      (..., 6, 6) matrices.
+    """
+    return left_jacobian_inverse(-_twist_arg(xi))
+
+
+def retract(T: ArrayLike, delta: ArrayLike) -> jax.Array:
+    """Right perturbation `T @ exp(delta)`: moves `T_a_b` by a twist expressed in frame `b`.
+
+    Args:
+      T: (..., 4, 4) rigid frames.
+      delta: (..., 6) twists `(v, omega)`; leading axes broadcast against `T`.
+
+    Returns:
+      (..., 4, 4) rigid frames.
+    """
+    T, delta = as_float_arrays(T=T, delta=delta)
+    check_trailing_shape(T, "T", (4, 4))
+    check_trailing_shape(delta, "delta", (6,))
+    return compose(T, exp(delta))
+
+
+def local(T_0: ArrayLike, T_1: ArrayLike) -> jax.Array:
+    """The twist from `T_0` to `T_1`: `log(inv(T_0) @ T_1)`, so `retract(T_0, local(T_0, T_1))`
+    is `T_1`.
+
+    Args:
+      T_0: (..., 4, 4) rigid frames.
+      T_1: (..., 4, 4) rigid frames; leading axes broadcast against `T_0`.
+
+    Returns:
+      (..., 6) twists `(v, omega)` in the frame of `T_0`.
+    """
+    T_0, T_1 = as_float_arrays(T_0=T_0, T_1=T_1)
+    check_trailing_shape(T_0, "T_0", (4, 4))
+    check_trailing_shape(T_1, "T_1", (4, 4))
+    return log(compose(invert_rigid(T_0), T_1))
+
+
+def interpolate(T_0: ArrayLike, T_1: ArrayLike, s: ArrayLike) -> jax.Array:
+    """Geodesic interpolation `T_0 @ exp(s * local(T_0, T_1))` (screw motion).
+
+    Args:
+      T_0: (..., 4, 4) rigid frames at `s = 0`.
+      T_1: (..., 4, 4) rigid frames at `s = 1`.
+      s: (...) interpolation parameters in [0, 1] (others extrapolate). Leading axes of all
+        three broadcast.
+
+    Returns:
+      (..., 4, 4) rigid frames.
+    """
+    T_0, T_1, s = as_float_arrays(T_0=T_0, T_1=T_1, s=s)
+    check_trailing_shape(T_0, "T_0", (4, 4))
+    check_trailing_shape(T_1, "T_1", (4, 4))
+    T_0, T_1, s = align_batch((T_0, 2, "T_0"), (T_1, 2, "T_1"), (s, 0, "s"))
+    return retract(T_0, s[..., None] * local(T_0, T_1))
