@@ -1,0 +1,399 @@
+"""Throughput of the core operations against the memory floor, naive jnp, NumPy and jaxlie.
+
+Every number is measured in this one process, so ratios are meaningful on a noisy machine:
+
+* floor: a jitted copy that moves the operation's input + output bytes (`x + 1` over a buffer of
+  half that size: it reads and writes it once). No implementation of an operation that must
+  read its inputs and write its outputs can beat it.
+* jaxframes: the library function under `jax.jit`.
+* naive: the jnp code a user would write (`@`, `einsum`, `jnp.linalg.inv`, homogeneous copies).
+* numpy / scipy: the NumPy (or SciPy Rotation) equivalent.
+* jaxlie: its Lie-group classes, where it has the operation.
+
+Timings are medians of repeated runs after a warm-up, with `block_until_ready`; compile time
+is measured separately (lower + compile). Results go to `benchmarks/results/ops.json` and a
+markdown table on stdout (also `benchmarks/results/ops.md`).
+
+    python benchmarks/bench_ops.py --quick        # < 1 minute: N = 1e4, 1e5, 1e6
+    python benchmarks/bench_ops.py                # N = 1e4 ... 1e7, float32 (+ float64 subset)
+    python benchmarks/bench_ops.py --accuracy     # se3.exp accuracy, jaxframes vs jaxlie
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib.metadata
+import json
+import os
+import platform
+import statistics
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+import jaxframes as jf
+
+try:
+    import jaxlie
+except ImportError:  # jaxlie is in the `bench` extra
+    jaxlie = None
+
+try:
+    from scipy.spatial.transform import Rotation
+except ImportError:
+    Rotation = None
+
+
+@dataclass(frozen=True)
+class Case:
+    """One operation: how to make its inputs, and each implementation."""
+
+    name: str
+    make_inputs: Callable[[np.random.Generator, int, np.dtype], tuple]
+    implementations: dict[str, Callable]
+    # Which implementations take jax arrays (jitted) and which NumPy arrays (called directly).
+    numpy_impls: tuple[str, ...] = ("numpy",)
+    # Inputs converted to jaxlie objects before timing, keyed by implementation.
+    jaxlie_inputs: Callable | None = None
+
+
+def _rotvecs(rng, n, dtype):
+    return (rng.normal(size=(n, 3)) * 0.7).astype(dtype)
+
+
+def _rigid(rng, n, dtype):
+    xi = np.concatenate([rng.normal(size=(n, 3)), 0.7 * rng.normal(size=(n, 3))], axis=-1)
+    return np.asarray(jax.jit(jf.se3.exp)(jnp.asarray(xi, dtype=dtype)))
+
+
+def _general(rng, n, dtype):
+    T = np.array(_rigid(rng, n, dtype))
+    T[:, :3, :3] += (0.3 * rng.normal(size=(n, 3, 3))).astype(dtype)
+    return T
+
+
+def _hat(w):
+    zero = jnp.zeros_like(w[..., 0])
+    x, y, z = w[..., 0], w[..., 1], w[..., 2]
+    return jnp.stack(
+        [
+            jnp.stack([zero, -z, y], -1),
+            jnp.stack([z, zero, -x], -1),
+            jnp.stack([-y, x, zero], -1),
+        ],
+        -2,
+    )
+
+
+def _naive_so3_exp(w):
+    theta = jnp.linalg.norm(w, axis=-1)[..., None, None]
+    K = _hat(w / theta[..., 0])
+    return jnp.eye(3) + jnp.sin(theta) * K + (1 - jnp.cos(theta)) * (K @ K)
+
+
+def _naive_so3_log(R):
+    cos = (jnp.trace(R, axis1=-2, axis2=-1) - 1) / 2
+    theta = jnp.arccos(jnp.clip(cos, -1, 1))
+    skew = (R - jnp.swapaxes(R, -1, -2)) / 2
+    v = jnp.stack([skew[..., 2, 1], skew[..., 0, 2], skew[..., 1, 0]], -1)
+    return v * (theta / jnp.sin(theta))[..., None]
+
+
+def _cases(include_jaxlie: bool) -> list[Case]:
+    L = jaxlie if include_jaxlie else None
+    cases = [
+        Case(
+            "apply (1 frame, N points)",
+            lambda rng, n, dt: (_rigid(rng, 1, dt)[0], rng.normal(size=(n, 3)).astype(dt)),
+            {
+                "jaxframes": jf.apply,
+                "naive": lambda T, p: p @ T[:3, :3].T + T[:3, 3],
+                "naive homogeneous": lambda T, p: (
+                    jnp.concatenate([p, jnp.ones_like(p[:, :1])], 1) @ T.T
+                )[:, :3],
+                "numpy": lambda T, p: p @ T[:3, :3].T + T[:3, 3],
+                "jaxlie": (lambda T, p: T @ p) if L else None,
+            },
+            jaxlie_inputs=(lambda T, p: (L.SE3.from_matrix(T), p)) if L else None,
+        ),
+        Case(
+            "apply (N frames, N points)",
+            lambda rng, n, dt: (_rigid(rng, n, dt), rng.normal(size=(n, 3)).astype(dt)),
+            {
+                "jaxframes": jf.apply,
+                "naive": lambda T, p: jnp.einsum("nij,nj->ni", T[:, :3, :3], p) + T[:, :3, 3],
+                "numpy": lambda T, p: np.einsum("nij,nj->ni", T[:, :3, :3], p) + T[:, :3, 3],
+                "jaxlie": (lambda T, p: T @ p) if L else None,
+            },
+            jaxlie_inputs=(lambda T, p: (L.SE3.from_matrix(T), p)) if L else None,
+        ),
+        Case(
+            "compose",
+            lambda rng, n, dt: (_rigid(rng, n, dt), _rigid(rng, n, dt)),
+            {
+                "jaxframes": jf.compose,
+                "naive": lambda a, b: a @ b,
+                "numpy": lambda a, b: a @ b,
+                "jaxlie": (lambda a, b: (a @ b).wxyz_xyz) if L else None,
+            },
+            jaxlie_inputs=(lambda a, b: (L.SE3.from_matrix(a), L.SE3.from_matrix(b)))
+            if L
+            else None,
+        ),
+        Case(
+            "invert (rigid)",
+            lambda rng, n, dt: (_rigid(rng, n, dt),),
+            {
+                "jaxframes": jf.invert_rigid,
+                "naive": jnp.linalg.inv,
+                "numpy": np.linalg.inv,
+                "jaxlie": (lambda T: T.inverse().wxyz_xyz) if L else None,
+            },
+            jaxlie_inputs=(lambda T: (L.SE3.from_matrix(T),)) if L else None,
+        ),
+        Case(
+            "invert (general)",
+            lambda rng, n, dt: (_general(rng, n, dt),),
+            {"jaxframes": jf.invert, "naive": jnp.linalg.inv, "numpy": np.linalg.inv},
+        ),
+        Case(
+            "so3.exp",
+            lambda rng, n, dt: (_rotvecs(rng, n, dt),),
+            {
+                "jaxframes": jf.so3.exp,
+                "naive": _naive_so3_exp,
+                "numpy": (lambda w: Rotation.from_rotvec(w).as_matrix()) if Rotation else None,
+                "jaxlie": (lambda w: L.SO3.exp(w).as_matrix()) if L else None,
+            },
+        ),
+        Case(
+            "so3.log",
+            lambda rng, n, dt: (np.asarray(jax.jit(jf.so3.exp)(_rotvecs(rng, n, dt))),),
+            {
+                "jaxframes": jf.so3.log,
+                "naive": _naive_so3_log,
+                "numpy": (lambda R: Rotation.from_matrix(R).as_rotvec()) if Rotation else None,
+                "jaxlie": (lambda R: L.SO3.from_matrix(R).log()) if L else None,
+            },
+        ),
+        Case(
+            "se3.exp",
+            lambda rng, n, dt: (rng.normal(size=(n, 6)).astype(dt),),
+            {
+                "jaxframes": jf.se3.exp,
+                "jaxlie": (lambda xi: L.SE3.exp(xi).as_matrix()) if L else None,
+            },
+        ),
+        Case(
+            "se3.log",
+            lambda rng, n, dt: (_rigid(rng, n, dt),),
+            {
+                "jaxframes": jf.se3.log,
+                "jaxlie": (lambda T: L.SE3.from_matrix(T).log()) if L else None,
+            },
+        ),
+        Case(
+            "quaternion -> matrix",
+            lambda rng, n, dt: (
+                np.asarray(jf.quaternion.normalize(rng.normal(size=(n, 4)).astype(dt))),
+            ),
+            {
+                "jaxframes": jf.so3.from_quaternion,
+                "numpy": (lambda q: Rotation.from_quat(q[:, [1, 2, 3, 0]]).as_matrix())
+                if Rotation
+                else None,
+                "jaxlie": (lambda q: L.SO3(q).as_matrix()) if L else None,
+            },
+        ),
+        Case(
+            "matrix -> quaternion",
+            lambda rng, n, dt: (np.asarray(jax.jit(jf.so3.exp)(_rotvecs(rng, n, dt))),),
+            {
+                "jaxframes": jf.so3.to_quaternion,
+                "numpy": (lambda R: Rotation.from_matrix(R).as_quat()) if Rotation else None,
+                "jaxlie": (lambda R: L.SO3.from_matrix(R).wxyz) if L else None,
+            },
+        ),
+    ]
+    return cases
+
+
+def _median_seconds(fn: Callable, args: tuple, repeats: int) -> float:
+    jax.block_until_ready(fn(*args))  # warm-up
+    times = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        jax.block_until_ready(fn(*args))
+        times.append(time.perf_counter() - start)
+    return statistics.median(times)
+
+
+def _nbytes(tree) -> int:
+    return sum(np.asarray(x).nbytes for x in jax.tree_util.tree_leaves(tree))
+
+
+def _copy_floor(total_bytes: int, dtype, repeats: int) -> float:
+    n = max(total_bytes // (2 * np.dtype(dtype).itemsize), 1)
+    buffer = jnp.ones((n,), dtype=dtype)
+    return _median_seconds(jax.jit(lambda x: x + 1), (buffer,), repeats)
+
+
+def run(sizes, dtypes, repeats, include_jaxlie=True, only=None):
+    rng = np.random.default_rng(0)
+    rows = []
+    for dtype in dtypes:
+        for case in _cases(include_jaxlie and jaxlie is not None):
+            if only and not any(o in case.name for o in only):
+                continue
+            for n in sizes:
+                inputs = case.make_inputs(rng, n, np.dtype(dtype))
+                jax_inputs = tuple(jnp.asarray(x) for x in inputs)
+                out_bytes = sum(
+                    np.dtype(s.dtype).itemsize * int(np.prod(s.shape))
+                    for s in jax.tree_util.tree_leaves(
+                        jax.eval_shape(case.implementations["jaxframes"], *jax_inputs)
+                    )
+                )
+                row = {"op": case.name, "n": n, "dtype": np.dtype(dtype).name}
+                for impl, fn in case.implementations.items():
+                    if fn is None:
+                        continue
+                    if impl in case.numpy_impls:
+                        # NumPy on 1e7 4x4 inverses takes minutes; skip where it would dominate.
+                        if n > 10**6 and case.name.startswith("invert"):
+                            continue
+                        row[impl + "_s"] = _median_seconds(fn, inputs, max(1, repeats // 2))
+                        continue
+                    args = jax_inputs
+                    if impl == "jaxlie":
+                        args = case.jaxlie_inputs(*jax_inputs) if case.jaxlie_inputs else args
+                    jax.clear_caches()  # so that the compile time is a cold compile
+                    jitted = jax.jit(fn)
+                    start = time.perf_counter()
+                    compiled = jitted.lower(*args).compile()
+                    row[impl + "_compile_s"] = time.perf_counter() - start
+                    row[impl + "_s"] = _median_seconds(compiled, args, repeats)
+                row["floor_s"] = _copy_floor(_nbytes(inputs) + out_bytes, dtype, repeats)
+                rows.append(row)
+                print(_format_row(row), flush=True)
+    return rows
+
+
+def _format_row(row) -> str:
+    per = lambda key: f"{row[key] / row['n'] * 1e9:8.2f}" if key in row else "       -"  # noqa: E731
+    ratio = lambda key: (  # noqa: E731
+        f"{row[key] / row['jaxframes_s']:7.1f}x" if key in row else "       -"
+    )
+    return (
+        f"| {row['op']:<27} | {row['dtype']:<7} | {row['n']:>8.0e} | {per('floor_s')} | "
+        f"{per('jaxframes_s')} | {row['jaxframes_s'] / row['floor_s']:6.2f} | "
+        f"{ratio('naive_s')} | {ratio('numpy_s')} | {ratio('jaxlie_s')} | "
+        f"{row.get('jaxframes_compile_s', float('nan')):6.3f} |"
+    )
+
+
+TABLE_HEADER = (
+    "| operation                   | dtype   |        N | floor ns | jf ns/el | jf/floor |"
+    "   naive |   numpy |  jaxlie | compile s |\n"
+    "| --- | --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |"
+)
+
+
+def peak_memory_apply(n: int = 10**8) -> dict:
+    """XLA's own memory accounting for `apply` on n float32 points (nothing is allocated)."""
+    T = jax.ShapeDtypeStruct((4, 4), jnp.float32)
+    p = jax.ShapeDtypeStruct((n, 3), jnp.float32)
+    result = {}
+    for name, fn in {
+        "jaxframes": jf.apply,
+        "naive homogeneous": lambda T, p: (jnp.concatenate([p, jnp.ones_like(p[:, :1])], 1) @ T.T)[
+            :, :3
+        ],
+    }.items():
+        stats = jax.jit(fn).lower(T, p).compile().memory_analysis()
+        result[name] = {
+            "argument_bytes": stats.argument_size_in_bytes,
+            "output_bytes": stats.output_size_in_bytes,
+            "temp_bytes": stats.temp_size_in_bytes,
+        }
+    return result
+
+
+def accuracy_se3_exp() -> list[dict]:
+    """Relative translation error of se3.exp at small angles, against scipy.linalg.expm."""
+    import scipy.linalg
+
+    jax.config.update("jax_enable_x64", True)
+    rows = []
+    for theta in (1e-2, 1e-3, 1e-4, 1e-6):
+        omega = theta * np.array([0.0, 0.0, 1.0])
+        v = np.array([1e6, 0.0, 0.0])
+        X = np.zeros((4, 4))
+        X[:3, :3] = [[0, -omega[2], omega[1]], [omega[2], 0, -omega[0]], [-omega[1], omega[0], 0]]
+        X[:3, 3] = v
+        reference = scipy.linalg.expm(X)[:3, 3]
+        for dtype in (np.float32, np.float64):
+            xi = np.concatenate([v, omega]).astype(dtype)
+            row = {"theta": theta, "dtype": np.dtype(dtype).name}
+            ours = np.asarray(jf.se3.exp(xi), dtype=np.float64)[:3, 3]
+            row["jaxframes"] = float(np.linalg.norm(ours - reference) / np.linalg.norm(reference))
+            if jaxlie is not None:
+                theirs = np.asarray(jaxlie.SE3.exp(jnp.asarray(xi)).translation(), np.float64)
+                row["jaxlie"] = float(
+                    np.linalg.norm(theirs - reference) / np.linalg.norm(reference)
+                )
+            rows.append(row)
+            print(row)
+    return rows
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--quick", action="store_true", help="N up to 1e6, 5 repeats (<1 min)")
+    parser.add_argument("--float64", action="store_true", help="also time float64")
+    parser.add_argument("--only", nargs="*", help="substrings of operation names to run")
+    parser.add_argument("--accuracy", action="store_true", help="se3.exp accuracy vs jaxlie")
+    parser.add_argument("--out", type=Path, default=Path(__file__).parent / "results")
+    args = parser.parse_args()
+
+    args.out.mkdir(parents=True, exist_ok=True)
+    if args.accuracy:
+        rows = accuracy_se3_exp()
+        (args.out / "accuracy.json").write_text(json.dumps(rows, indent=1))
+        return
+
+    sizes = [10**4, 10**5, 10**6] if args.quick else [10**4, 10**5, 10**6, 10**7]
+    repeats = 5 if args.quick else 11
+    dtypes = [np.float32]
+    if args.float64:
+        jax.config.update("jax_enable_x64", True)
+        dtypes.append(np.float64)
+    machine = {
+        "platform": platform.platform(),
+        "processor": platform.processor(),
+        "cpus": os.cpu_count(),
+        "jax": jax.__version__,
+        "jaxlie": importlib.metadata.version("jaxlie") if jaxlie else None,
+        "device": str(jax.devices()[0].device_kind),
+    }
+    print(machine)
+    print(TABLE_HEADER)
+    rows = run(sizes, dtypes, repeats, only=args.only)
+    memory = peak_memory_apply() if not args.only else None
+    if memory:
+        print("\napply on 1e8 float32 points, XLA memory analysis (bytes):")
+        for name, stats in memory.items():
+            print(f"  {name:<18} {stats}")
+    result = {"machine": machine, "rows": rows, "apply_1e8_memory": memory}
+    (args.out / "ops.json").write_text(json.dumps(result, indent=1))
+    table = "\n".join([TABLE_HEADER] + [_format_row(r) for r in rows])
+    (args.out / "ops.md").write_text(table + "\n")
+
+
+if __name__ == "__main__":
+    main()
