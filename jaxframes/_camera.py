@@ -1,0 +1,401 @@
+"""Pinhole cameras with OpenCV's conventions and lens-distortion model.
+
+Camera frame: x right, y down, z forward (the optical axis). Extrinsics are `T_cam_world`
+(world -> camera), as OpenCV's `rvec, tvec` describe. Intrinsics
+`K = [[fx, s, cx], [0, fy, cy], [0, 0, 1]]` in pixels; pixel `(0, 0)` is the centre of the
+top-left pixel. Distortion coefficients are OpenCV's `(k1, k2, p1, p2[, k3[, k4, k5, k6]])`
+(4, 5 or 8 of them) with OpenCV's model (the `cv::projectPoints` documentation):
+
+    r2 = x^2 + y^2
+    radial = (1 + k1 r2 + k2 r2^2 + k3 r2^3) / (1 + k4 r2 + k5 r2^2 + k6 r2^3)
+    x_d = x radial + 2 p1 x y + p2 (r2 + 2 x^2)
+    y_d = y radial + p1 (r2 + 2 y^2) + 2 p2 x y
+
+OpenGL / Blender / NeRF cameras (x right, y up, z backward) are reached only through the
+explicit converters `opencv_to_opengl` / `opengl_to_opencv`.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+from jax.typing import ArrayLike
+
+from ._frames import _assemble, apply
+from ._matrix import cross, dot
+from ._numerics import eps
+from ._validation import align_batch, as_float_arrays, check_trailing_shape
+
+__all__ = [
+    "intrinsics",
+    "project",
+    "unproject",
+    "distort",
+    "undistort",
+    "in_front",
+    "look_at",
+    "opencv_to_opengl",
+    "opengl_to_opencv",
+    "reprojection_residuals",
+]
+
+
+def intrinsics(
+    fx: ArrayLike, fy: ArrayLike, cx: ArrayLike, cy: ArrayLike, skew: ArrayLike = 0.0
+) -> jax.Array:
+    """The intrinsic matrix `K = [[fx, skew, cx], [0, fy, cy], [0, 0, 1]]`, in pixels.
+
+    Args:
+      fx, fy: (...) focal lengths in pixels.
+      cx, cy: (...) principal point in pixels (pixel (0, 0) is the top-left pixel's centre).
+      skew: (...) axis skew, 0 for all common cameras.
+
+    Returns:
+      (..., 3, 3) intrinsic matrices; the leading axes of the arguments broadcast.
+    """
+    fx, fy, cx, cy, skew = as_float_arrays(fx=fx, fy=fy, cx=cx, cy=cy, skew=skew)
+    args = align_batch(
+        (fx, 0, "fx"), (fy, 0, "fy"), (cx, 0, "cx"), (cy, 0, "cy"), (skew, 0, "skew")
+    )
+    shape = jnp.broadcast_shapes(*(a.shape for a in args))
+    fx, fy, cx, cy, skew = (jnp.broadcast_to(a, shape) for a in args)
+    zero, one = jnp.zeros_like(fx), jnp.ones_like(fx)
+    rows = [[fx, skew, cx], [zero, fy, cy], [zero, zero, one]]
+    return jnp.stack([jnp.stack(r, axis=-1) for r in rows], axis=-2)
+
+
+def _intrinsics_arg(K: jax.Array) -> None:
+    check_trailing_shape(K, "K", (3, 3))
+
+
+def _distortion_arg(distortion: jax.Array) -> None:
+    if distortion.ndim < 1 or distortion.shape[-1] not in (4, 5, 8):
+        raise ValueError(
+            "distortion must have shape (..., 4), (..., 5) or (..., 8) (OpenCV's k1, k2, p1, p2"
+            f"[, k3[, k4, k5, k6]]), got {tuple(distortion.shape)}"
+        )
+
+
+def _padded_coefficients(distortion: jax.Array) -> list[jax.Array]:
+    """The eight coefficients k1, k2, p1, p2, k3, k4, k5, k6 as (..., 1) arrays (zeros padded)."""
+    n = distortion.shape[-1]
+    coefficients = [distortion[..., i : i + 1] for i in range(n)]
+    zero = jnp.zeros_like(distortion[..., :1])
+    return coefficients + [zero] * (8 - n)
+
+
+def distort(xy: ArrayLike, distortion: ArrayLike) -> jax.Array:
+    """Applies OpenCV's lens distortion to normalised image coordinates.
+
+    Args:
+      xy: (..., 2) normalised coordinates `(X / Z, Y / Z)` in the camera frame.
+      distortion: (..., 4), (..., 5) or (..., 8) OpenCV coefficients
+        `(k1, k2, p1, p2[, k3[, k4, k5, k6]])`; leading axes broadcast against `xy`.
+
+    Returns:
+      (..., 2) distorted normalised coordinates.
+    """
+    xy, distortion = as_float_arrays(xy=xy, distortion=distortion)
+    check_trailing_shape(xy, "xy", (2,))
+    _distortion_arg(distortion)
+    xy, distortion = align_batch((xy, 1, "xy"), (distortion, 1, "distortion"))
+    return _distort(xy, distortion)
+
+
+def _distort(xy: jax.Array, distortion: jax.Array) -> jax.Array:
+    return _distort_with_jacobian(xy, distortion)[0]
+
+
+def _distort_with_jacobian(xy: jax.Array, distortion: jax.Array):
+    """Distorted coordinates and the entries `(j_xx, j_xy, j_yy)` of their 2x2 Jacobian.
+
+    The Jacobian of OpenCV's model is symmetric (`d x_d / d y == d y_d / d x`):
+    `j_xx = rad + 2 x^2 rad' + 2 p1 y + 6 p2 x`, `j_xy = 2 x y rad' + 2 p1 x + 2 p2 y`,
+    `j_yy = rad + 2 y^2 rad' + 6 p1 y + 2 p2 x`, with `rad'` the derivative of the radial
+    factor with respect to `r2`. Entries have a trailing unit axis.
+    """
+    k1, k2, p1, p2, k3, k4, k5, k6 = _padded_coefficients(distortion)
+    x, y = xy[..., 0:1], xy[..., 1:2]
+    r2 = x * x + y * y
+    numerator = 1 + r2 * (k1 + r2 * (k2 + r2 * k3))
+    denominator = 1 + r2 * (k4 + r2 * (k5 + r2 * k6))
+    radial = numerator / denominator
+    d_numerator = k1 + r2 * (2 * k2 + 3 * r2 * k3)
+    d_denominator = k4 + r2 * (2 * k5 + 3 * r2 * k6)
+    d_radial = (d_numerator - radial * d_denominator) / denominator
+    xd = x * radial + 2 * p1 * x * y + p2 * (r2 + 2 * x * x)
+    yd = y * radial + p1 * (r2 + 2 * y * y) + 2 * p2 * x * y
+    j_xx = radial + 2 * x * x * d_radial + 2 * p1 * y + 6 * p2 * x
+    j_xy = 2 * x * y * d_radial + 2 * p1 * x + 2 * p2 * y
+    j_yy = radial + 2 * y * y * d_radial + 6 * p1 * y + 2 * p2 * x
+    return jnp.concatenate([xd, yd], axis=-1), (j_xx, j_xy, j_yy)
+
+
+def undistort(xy_distorted: ArrayLike, distortion: ArrayLike, *, iterations: int = 20) -> jax.Array:
+    """Inverts `distort` by a fixed number of Newton steps (differentiable, jit-friendly).
+
+    Starts from the distorted coordinates and takes `iterations` Newton steps on
+    `distort(xy) = xy_distorted` with the exact (analytic) 2x2 Jacobian, so it
+    converges quadratically where OpenCV's fixed-point iteration converges linearly; 20 steps
+    reach machine precision for any lens OpenCV can calibrate within its field of view. Outside
+    the region where the model is invertible the result is meaningless, as in OpenCV.
+    Gradients flow through the unrolled steps.
+
+    Args:
+      xy_distorted: (..., 2) distorted normalised coordinates (`K^-1` applied to pixels).
+      distortion: (..., 4), (..., 5) or (..., 8) OpenCV coefficients; leading axes broadcast.
+      iterations: number of Newton steps.
+
+    Returns:
+      (..., 2) undistorted normalised coordinates.
+    """
+    xy_distorted, distortion = as_float_arrays(xy_distorted=xy_distorted, distortion=distortion)
+    check_trailing_shape(xy_distorted, "xy_distorted", (2,))
+    _distortion_arg(distortion)
+    xy_distorted, distortion = align_batch(
+        (xy_distorted, 1, "xy_distorted"), (distortion, 1, "distortion")
+    )
+    return _undistort(xy_distorted, distortion, iterations)
+
+
+def _undistort(target: jax.Array, distortion: jax.Array, iterations: int) -> jax.Array:
+    shape = jnp.broadcast_shapes(target.shape, distortion.shape[:-1] + (2,))
+    target = jnp.broadcast_to(target, shape)
+    coefficients = jnp.broadcast_to(distortion, shape[:-1] + distortion.shape[-1:])
+
+    xy = target
+    for _ in range(iterations):
+        distorted, (j_xx, j_xy, j_yy) = _distort_with_jacobian(xy, coefficients)
+        r = distorted - target
+        r_x, r_y = r[..., 0:1], r[..., 1:2]
+        det = j_xx * j_yy - j_xy * j_xy
+        step = jnp.concatenate([j_yy * r_x - j_xy * r_y, j_xx * r_y - j_xy * r_x], axis=-1)
+        xy = xy - step / det
+    return xy
+
+
+def in_front(points_cam: ArrayLike) -> jax.Array:
+    """Whether points are in front of the camera: `Z > eps`-scaled threshold.
+
+    A point counts as in front when `Z > sqrt(eps) * |p|` (in the dtype of the points): points
+    on or behind the image plane through the centre of projection have no pixel.
+
+    Args:
+      points_cam: (..., 3) points in the camera frame (OpenCV: z forward).
+
+    Returns:
+      (...) booleans.
+    """
+    (points_cam,) = as_float_arrays(points_cam=points_cam)
+    check_trailing_shape(points_cam, "points_cam", (3,))
+    return _in_front(points_cam)
+
+
+def _in_front(p: jax.Array) -> jax.Array:
+    return p[..., 2] > eps(p.dtype) ** 0.5 * jnp.sqrt(dot(p, p))
+
+
+def _pixels_from_normalized(K: jax.Array, xy: jax.Array) -> jax.Array:
+    x, y = xy[..., 0], xy[..., 1]
+    u = K[..., 0, 0] * x + K[..., 0, 1] * y + K[..., 0, 2]
+    v = K[..., 1, 1] * y + K[..., 1, 2]
+    return jnp.stack([u, v], axis=-1)
+
+
+def project(
+    K: ArrayLike, points_cam: ArrayLike, *, distortion: ArrayLike | None = None
+) -> jax.Array:
+    """Projects camera-frame points to pixels, as `cv2.projectPoints` with zero extrinsics.
+
+    `(u, v) = K distort(X / Z, Y / Z)`. Points not in front of the camera (see `in_front`)
+    have no image: their pixels are NaN, so they can never be mistaken for a projection. The
+    gradient there is zero, not NaN (double where), so masked losses stay finite.
+
+    Args:
+      K: (..., 3, 3) intrinsic matrices, pixels.
+      points_cam: (..., 3) points in the camera frame (OpenCV: x right, y down, z forward).
+      distortion: optional (..., 4), (..., 5) or (..., 8) OpenCV coefficients.
+        Leading axes of all arguments broadcast.
+
+    Returns:
+      (..., 2) pixel coordinates `(u, v)`.
+    """
+    K, points_cam, distortion = _with_optional_distortion(distortion, K=K, points_cam=points_cam)
+    _intrinsics_arg(K)
+    check_trailing_shape(points_cam, "points_cam", (3,))
+    pairs = [(K, 2, "K"), (points_cam, 1, "points_cam")]
+    if distortion is not None:
+        pairs.append((distortion, 1, "distortion"))
+    K, points_cam, *rest = align_batch(*pairs)
+    return _project(K, points_cam, rest[0] if rest else None)
+
+
+def _project(K: jax.Array, p: jax.Array, distortion: jax.Array | None) -> jax.Array:
+    """`project` after argument checks; NaN pixels for points not in front of the camera."""
+    valid = _in_front(p)
+    z = jnp.where(valid, p[..., 2], 1.0)
+    xy = p[..., :2] / z[..., None]
+    if distortion is not None:
+        xy = _distort(xy, distortion)
+    pixels = _pixels_from_normalized(K, xy)
+    return jnp.where(valid[..., None], pixels, jnp.nan)
+
+
+def unproject(
+    K: ArrayLike, pixels: ArrayLike, depth: ArrayLike, *, distortion: ArrayLike | None = None
+) -> jax.Array:
+    """Camera-frame points at a given depth behind each pixel: the inverse of `project`.
+
+    Args:
+      K: (..., 3, 3) intrinsic matrices, pixels.
+      pixels: (..., 2) pixel coordinates `(u, v)`.
+      depth: (...) depth `Z` along the optical axis (not the distance along the ray).
+      distortion: optional OpenCV coefficients; distortion is removed with `undistort`.
+        Leading axes of all arguments broadcast.
+
+    Returns:
+      (..., 3) points `(x Z, y Z, Z)` in the camera frame.
+    """
+    K, pixels, depth, distortion = _with_optional_distortion(
+        distortion, K=K, pixels=pixels, depth=depth
+    )
+    _intrinsics_arg(K)
+    check_trailing_shape(pixels, "pixels", (2,))
+    K, pixels, depth = align_batch((K, 2, "K"), (pixels, 1, "pixels"), (depth, 0, "depth"))
+    u, v = pixels[..., 0], pixels[..., 1]
+    y = (v - K[..., 1, 2]) / K[..., 1, 1]
+    x = (u - K[..., 0, 2] - K[..., 0, 1] * y) / K[..., 0, 0]
+    xy = jnp.stack([x, y], axis=-1)
+    if distortion is not None:
+        xy = undistort(xy, distortion)
+    ones = jnp.ones_like(xy[..., :1])
+    return jnp.concatenate([xy, ones], axis=-1) * depth[..., None]
+
+
+_GL_FROM_CV = (1.0, -1.0, -1.0)
+
+
+def opencv_to_opengl(T_world_cam: ArrayLike) -> jax.Array:
+    """`T_world_cam_gl = T_world_cam_cv @ diag(1, -1, -1, 1)`: flips the camera's y and z axes.
+
+    OpenGL, Blender and NeRF (`transform_matrix`) cameras look down their -z axis with y up.
+
+    Args:
+      T_world_cam: (..., 4, 4) camera-to-world frames of OpenCV cameras.
+
+    Returns:
+      (..., 4, 4) camera-to-world frames of the same cameras in the OpenGL convention.
+    """
+    (T_world_cam,) = as_float_arrays(T_world_cam=T_world_cam)
+    check_trailing_shape(T_world_cam, "T_world_cam", (4, 4))
+    flip = jnp.asarray(_GL_FROM_CV + (1.0,), dtype=T_world_cam.dtype)
+    return T_world_cam * flip.reshape((1,) * (T_world_cam.ndim - 1) + (4,))
+
+
+def opengl_to_opencv(T_world_cam_gl: ArrayLike) -> jax.Array:
+    """The inverse of `opencv_to_opengl` (the same flip: it is its own inverse).
+
+    Args:
+      T_world_cam_gl: (..., 4, 4) camera-to-world frames of OpenGL / Blender / NeRF cameras.
+
+    Returns:
+      (..., 4, 4) camera-to-world frames in the OpenCV convention.
+    """
+    (T_world_cam_gl,) = as_float_arrays(T_world_cam_gl=T_world_cam_gl)
+    check_trailing_shape(T_world_cam_gl, "T_world_cam_gl", (4, 4))
+    return opencv_to_opengl(T_world_cam_gl)
+
+
+def look_at(
+    eye: ArrayLike, target: ArrayLike, up: ArrayLike, *, convention: str = "opencv"
+) -> jax.Array:
+    """The camera-to-world frame of a camera at `eye` looking at `target`.
+
+    OpenCV: z (forward) points from `eye` to `target`, x (right) is `z x up` normalised,
+    y (down) is `z x x`, so `up` appears upwards in the image. `convention="opengl"` returns
+    the same camera with y up and z backward (Blender, NeRF).
+
+    Args:
+      eye: (..., 3) camera centre in world coordinates.
+      target: (..., 3) point the optical axis passes through.
+      up: (..., 3) world direction that should appear up in the image; not parallel to the
+        viewing direction (a parallel `up` has no answer and gives NaN).
+      convention: "opencv" or "opengl".
+
+    Returns:
+      (..., 4, 4) frames `T_world_cam`.
+    """
+    if convention not in ("opencv", "opengl"):
+        raise ValueError(f"convention must be 'opencv' or 'opengl', got {convention!r}")
+    eye, target, up = as_float_arrays(eye=eye, target=target, up=up)
+    for name, value in (("eye", eye), ("target", target), ("up", up)):
+        check_trailing_shape(value, name, (3,))
+    eye, target, up = align_batch((eye, 1, "eye"), (target, 1, "target"), (up, 1, "up"))
+    shape = jnp.broadcast_shapes(eye.shape, target.shape, up.shape)
+    eye, target, up = (jnp.broadcast_to(a, shape) for a in (eye, target, up))
+
+    def normalized(v):
+        n = jnp.sqrt(dot(v, v))[..., None]
+        return v / jnp.where(n > 0, n, jnp.nan)
+
+    z = normalized(target - eye)
+    x = cross(z, up)
+    # A vanishing x means up is parallel to the viewing direction: no answer (NaN).
+    x_norm = jnp.sqrt(dot(x, x))[..., None]
+    parallel = x_norm <= eps(x.dtype) ** 0.5 * jnp.sqrt(dot(up, up))[..., None]
+    x = x / jnp.where(parallel, jnp.nan, x_norm)
+    y = cross(z, x)
+    T = _assemble(jnp.stack([x, y, z], axis=-1), eye)
+    return opencv_to_opengl(T) if convention == "opengl" else T
+
+
+def reprojection_residuals(
+    K: ArrayLike,
+    T_cam_world: ArrayLike,
+    points_world: ArrayLike,
+    pixels: ArrayLike,
+    *,
+    distortion: ArrayLike | None = None,
+) -> tuple[jax.Array, jax.Array]:
+    """Reprojection residuals `project(K, T_cam_world p) - pixels`, and which are valid.
+
+    Args:
+      K: (..., 3, 3) intrinsic matrices.
+      T_cam_world: (..., 4, 4) world-to-camera frames (OpenCV extrinsics).
+      points_world: (..., N, 3) points in world coordinates.
+      pixels: (..., N, 2) observed pixels.
+      distortion: optional OpenCV coefficients (..., 4 | 5 | 8).
+        Leading axes broadcast; `K`, `T_cam_world` and `distortion` are per camera.
+
+    Returns:
+      `(residuals, valid)`: (..., N, 2) residuals in pixels (NaN where the point is behind the
+      camera) and (..., N) booleans, true where the point is in front of the camera.
+    """
+    K, T_cam_world, points_world, pixels, distortion = _with_optional_distortion(
+        distortion, K=K, T_cam_world=T_cam_world, points_world=points_world, pixels=pixels
+    )
+    _intrinsics_arg(K)
+    check_trailing_shape(T_cam_world, "T_cam_world", (4, 4))
+    check_trailing_shape(points_world, "points_world", (3,))
+    check_trailing_shape(pixels, "pixels", (2,))
+    if points_world.ndim < 2 or pixels.ndim < 2 or points_world.shape[-2] != pixels.shape[-2]:
+        raise ValueError(
+            "points_world (..., N, 3) and pixels (..., N, 2) must have the same N, got "
+            f"{tuple(points_world.shape)} and {tuple(pixels.shape)}"
+        )
+    points_cam = apply(T_cam_world[..., None, :, :], points_world)
+    pairs = [(K[..., None, :, :], 2, "K"), (points_cam, 1, "points_world"), (pixels, 1, "pixels")]
+    if distortion is not None:
+        pairs.append((distortion[..., None, :], 1, "distortion"))
+    K, points_cam, pixels, *rest = align_batch(*pairs)
+    residuals = _project(K, points_cam, rest[0] if rest else None) - pixels
+    return residuals, _in_front(points_cam)
+
+
+def _with_optional_distortion(distortion, **named):
+    """`as_float_arrays` over the named arguments and `distortion` (None stays None), checked."""
+    if distortion is None:
+        return (*as_float_arrays(**named), None)
+    *arrays, distortion = as_float_arrays(**named, distortion=distortion)
+    _distortion_arg(distortion)
+    return (*arrays, distortion)
