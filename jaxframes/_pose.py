@@ -1,0 +1,606 @@
+"""Camera pose refinement: batched Levenberg-Marquardt on SE(3), with implicit gradients.
+
+`refine` minimises the (robust) reprojection cost
+
+    C(T) = 1/2 sum_i m_i rho(|project(K, T p_i) - u_i|^2)
+
+over world-to-camera poses `T = T_cam_world`, with right perturbations `T <- T @ exp(delta)`,
+`delta = (v, omega)`. The Jacobian is analytic and the Gauss-Newton normal equations are
+accumulated entry by entry from coordinate arrays of shape (batch, N), which XLA fuses into a
+few passes over the points; the 6x6 damped system is solved by an unrolled Cholesky
+factorisation. Robust losses are handled by iteratively reweighted least squares: the weights
+`rho'(s_i)` make `g = sum_i m_i rho'(s_i) J_i^T r_i` the exact gradient of `C`.
+
+Gradients of the refined pose with respect to the points, pixels, intrinsics and distortion are
+obtained by implicit differentiation of the optimality condition `grad C(T*) = 0`
+(`custom_vjp`, exact Hessian of `C` in the tangent space), not by unrolling the iterations.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import enum
+import functools
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+from jax.typing import ArrayLike
+
+from . import _se3
+from ._camera import _distort_with_jacobian, _distortion_arg
+from ._frames import _assemble
+from ._matrix import matmul, matvec, transpose
+from ._numerics import eps
+from ._validation import as_float_arrays, check_trailing_shape
+
+__all__ = ["Status", "RefineResult", "refine", "LOSSES"]
+
+LOSSES = ("l2", "huber", "cauchy")
+
+
+class Status(enum.IntEnum):
+    """Why `refine` stopped, per problem (`RefineResult.status`)."""
+
+    #: The step became negligible: `|delta| <= step_tolerance * (1 + |t|)`.
+    CONVERGED_STEP = 1
+    #: The relative decrease of the cost fell below `cost_tolerance`.
+    CONVERGED_COST = 2
+    #: The gradient vanished: `max |g| <= gradient_tolerance * (1 + cost)`.
+    CONVERGED_GRADIENT = 3
+    #: `max_iterations` were used without meeting a convergence criterion.
+    MAX_ITERATIONS = 4
+    #: Fewer than 3 usable points (masked in, finite, in front of the camera).
+    TOO_FEW_POINTS = 5
+    #: Non-finite input (pose, intrinsics, or an unmasked point or pixel).
+    INVALID_INPUT = 6
+    #: At the end some unmasked point lies behind the camera: the pose cannot be right.
+    POINTS_BEHIND = 7
+    #: The usable world points are collinear (second principal spread below 1/1000 of the
+    #: first): the rotation about their line is not determined by the data.
+    DEGENERATE = 8
+
+
+_CONVERGED = (Status.CONVERGED_STEP, Status.CONVERGED_COST, Status.CONVERGED_GRADIENT)
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class RefineResult:
+    """The outcome of `refine`, one entry per problem (leading batch axes `...`).
+
+    Attributes:
+      T_cam_world: (..., 4, 4) refined world-to-camera poses. Differentiable (implicitly).
+      cost: (...) final cost `1/2 sum_i m_i rho(|r_i|^2)`, pixels squared.
+      rms: (...) root-mean-square reprojection error over the unmasked points, pixels.
+      iterations: (...) int32 iterations used (accepted and rejected steps).
+      cost_history: (..., max_iterations) the best cost after each iteration, NaN after the
+        problem stopped (for convergence plots).
+      converged: (...) bool, true for the CONVERGED_* statuses.
+      status: (...) int32 `Status` codes.
+    """
+
+    T_cam_world: jax.Array
+    cost: jax.Array
+    rms: jax.Array
+    iterations: jax.Array
+    cost_history: jax.Array
+    converged: jax.Array
+    status: jax.Array
+
+
+class _Options(NamedTuple):
+    loss: str
+    max_iterations: int
+    step_tolerance: float
+    cost_tolerance: float
+    gradient_tolerance: float
+    initial_damping: float
+
+
+class _Problem(NamedTuple):
+    """The data of a batch of problems, coordinates as separate (B, N) arrays."""
+
+    K: jax.Array  # (B, 3, 3)
+    X: jax.Array  # (B, N) world points, one array per coordinate
+    Y: jax.Array
+    Z: jax.Array
+    u: jax.Array  # (B, N) observed pixels
+    v: jax.Array
+    weight: jax.Array  # (B, N) mask as 0/1
+    distortion: jax.Array | None  # (B, k)
+    loss_scale: jax.Array  # (B,)
+
+
+def _robust(s: jax.Array, loss: str, c: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """`rho(s)` and `rho'(s)` of a squared residual norm `s` (Triggs et al. 2000, sec. 3.3).
+
+    l2: s. huber: s below c^2, else 2 c sqrt(s) - c^2. cauchy: c^2 log(1 + s / c^2).
+    """
+    if loss == "l2":
+        return s, jnp.ones_like(s)
+    c2 = c * c
+    if loss == "huber":
+        inlier = s <= c2
+        root = jnp.sqrt(jnp.where(inlier, c2, s))  # double where: sqrt only of s > c^2 > 0
+        return jnp.where(inlier, s, 2 * c * root - c2), jnp.where(inlier, 1.0, c / root)
+    if loss == "cauchy":
+        return c2 * jnp.log1p(s / c2), 1 / (1 + s / c2)
+    raise ValueError(f"loss must be one of {LOSSES}, got {loss!r}")
+
+
+def _evaluate(problem: _Problem, R: jax.Array, t: jax.Array, options: _Options, with_normal: bool):
+    """Cost and (optionally) normal equations of a batch of poses.
+
+    The Jacobian of the residual of point i with respect to the right perturbation
+    `delta = (v, omega)` of `T = [R, t]` is `[b^T R, (q x b)^T R]` per residual row, with
+    `q = R p_i` and `b` the row of the projection Jacobian in camera coordinates
+    (d r / d p_cam). The normal equations are accumulated in the rotated coordinates
+    `[b, q x b]` and rotated back once per problem: `H = D^T H' D`, `D = diag(R, R)`.
+
+    Returns:
+      cost (B,), in_front (B, N), and, with `with_normal`, H (B, 6, 6) and g (B, 6).
+    """
+    r = [[R[:, i, j][:, None] for j in range(3)] for i in range(3)]
+    X, Y, Z = problem.X, problem.Y, problem.Z
+    qx = r[0][0] * X + r[0][1] * Y + r[0][2] * Z
+    qy = r[1][0] * X + r[1][1] * Y + r[1][2] * Z
+    qz = r[2][0] * X + r[2][1] * Y + r[2][2] * Z
+    px, py, pz = qx + t[:, 0:1], qy + t[:, 1:2], qz + t[:, 2:3]
+    dtype = X.dtype
+    in_front = pz > eps(dtype) ** 0.5 * jnp.sqrt(px * px + py * py + pz * pz)
+    inv_z = 1 / jnp.where(in_front, pz, 1.0)
+    x, y = px * inv_z, py * inv_z
+    K = problem.K
+    fx, s, cx = K[:, 0, 0][:, None], K[:, 0, 1][:, None], K[:, 0, 2][:, None]
+    fy, cy = K[:, 1, 1][:, None], K[:, 1, 2][:, None]
+    if problem.distortion is not None:
+        xy = jnp.stack([x, y], axis=-1)
+        xy_d, (j_xx, j_xy, j_yy) = _distort_with_jacobian(xy, problem.distortion[:, None, :])
+        xd, yd = xy_d[..., 0], xy_d[..., 1]
+        j_xx, j_xy, j_yy = j_xx[..., 0], j_xy[..., 0], j_yy[..., 0]
+    else:
+        xd, yd = x, y
+    ru = jnp.where(in_front, fx * xd + s * yd + cx - problem.u, 0.0)
+    rv = jnp.where(in_front, fy * yd + cy - problem.v, 0.0)
+    squared = ru * ru + rv * rv
+    rho, weight = _robust(squared, options.loss, problem.loss_scale[:, None])
+    usable = problem.weight * in_front
+    cost = 0.5 * jnp.sum(usable * rho, axis=-1)
+    if not with_normal:
+        return cost, in_front, jnp.sum(usable * squared, axis=-1)
+    # d (u, v) / d (x_d, y_d) = [[fx, s], [0, fy]]; d (x_d, y_d) / d (x, y) = J_dist;
+    # d (x, y) / d p_cam = [[1/z, 0, -x/z], [0, 1/z, -y/z]].
+    if problem.distortion is not None:
+        a_xx, a_xy = fx * j_xx + s * j_xy, fx * j_xy + s * j_yy
+        a_yx, a_yy = fy * j_xy, fy * j_yy
+    else:
+        a_xx, a_xy, a_yx, a_yy = fx, s, jnp.zeros_like(fy), fy
+    rows = []
+    for c0, c1 in ((a_xx, a_xy), (a_yx, a_yy)):
+        bx, by = c0 * inv_z, c1 * inv_z
+        bz = -(c0 * x + c1 * y) * inv_z
+        rows.append((bx, by, bz, qy * bz - qz * by, qz * bx - qx * bz, qx * by - qy * bx))
+    w = usable * weight
+    # Each of the 27 entries of H' and g' is one reduction over the points, into which XLA
+    # fuses the row computation. Measured on XLA CPU (float32, 1000 problems x 100 points):
+    # 3.7 ms, against 12.8 ms for one batched dot J'^T W J' and 8.5 ms when the rows are
+    # materialised first (optimization_barrier).
+    w = usable * weight
+    H = [[None] * 6 for _ in range(6)]
+    for i in range(6):
+        for j in range(i, 6):
+            H[i][j] = jnp.sum(w * (rows[0][i] * rows[0][j] + rows[1][i] * rows[1][j]), axis=-1)
+            H[j][i] = H[i][j]
+    g = [jnp.sum(w * (rows[0][i] * ru + rows[1][i] * rv), axis=-1) for i in range(6)]
+    H = jnp.stack([jnp.stack(h, axis=-1) for h in H], axis=-2)
+    g = jnp.stack(g, axis=-1)
+    # Rotate back: J = J' D with D = diag(R, R), so H = D^T H' D and g = D^T g'.
+    D = jnp.zeros_like(H).at[:, :3, :3].set(R).at[:, 3:, 3:].set(R)
+    return cost, in_front, matmul(matmul(transpose(D), H), D), matvec(transpose(D), g)
+
+
+def _cholesky(A: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """Cholesky factor of (B, n, n) symmetric matrices, column by column, and the pivots.
+
+    Returns `(L, pivots)`; where a pivot is not positive the matrix is not positive definite
+    and `L` is finite garbage. Column operations vectorised over the batch: LAPACK's batched
+    routines on CPU loop over the batch, and a fully unrolled factorisation compiles slowly.
+    """
+    n = A.shape[-1]
+    columns = []  # columns[j]: (B, n) column j of L, zero above the diagonal
+    pivots = []
+    for j in range(n):
+        column = A[:, :, j]
+        for k in range(j):
+            column = column - columns[k] * columns[k][:, j : j + 1]
+        pivot = column[:, j]
+        pivots.append(pivot)
+        root = jnp.sqrt(jnp.where(pivot > 0, pivot, 1.0))
+        columns.append(jnp.where(jnp.arange(n) >= j, column / root[:, None], 0.0))
+    return jnp.stack(columns, axis=-1), jnp.stack(pivots, axis=-1)
+
+
+def _cholesky_solve(A: jax.Array, b: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """Solves `A x = b` for (B, n, n) symmetric positive definite `A`; `(x, ok)`."""
+    L, pivots = _cholesky(A)
+    y = jax.lax.linalg.triangular_solve(L, b[..., None], left_side=True, lower=True)
+    x = jax.lax.linalg.triangular_solve(L, y, left_side=True, lower=True, transpose_a=True)
+    return x[..., 0], jnp.all(pivots > 0, axis=-1)
+
+
+def _collinear(problem: _Problem) -> jax.Array:
+    """Whether the usable world points of each problem lie on a line (or coincide).
+
+    Points on a line leave the rotation about that line unobservable. With `C` the points'
+    covariance, `I2 = sum of its principal 2x2 minors >= l1 l2` and `tr(C)^2 >= l1^2`, so
+    `I2 <= 1e-6 tr(C)^2` holds when the second principal spread is below 1/1000 of the first.
+    """
+    w = problem.weight
+    count = jnp.maximum(jnp.sum(w, axis=-1, keepdims=True), 1)
+    centred = [
+        c - jnp.sum(w * c, axis=-1, keepdims=True) / count
+        for c in (problem.X, problem.Y, problem.Z)
+    ]
+    C = [[jnp.sum(w * a * b, axis=-1) for b in centred] for a in centred]
+    trace = C[0][0] + C[1][1] + C[2][2]
+    minors = (
+        C[0][0] * C[1][1]
+        - C[0][1] * C[0][1]
+        + C[0][0] * C[2][2]
+        - C[0][2] * C[0][2]
+        + C[1][1] * C[2][2]
+        - C[1][2] * C[1][2]
+    )
+    return minors <= 1e-6 * trace * trace
+
+
+class _State(NamedTuple):
+    R: jax.Array  # the best pose so far
+    t: jax.Array
+    cost: jax.Array
+    H: jax.Array  # normal equations at the best pose
+    g: jax.Array
+    R_try: jax.Array  # the candidate evaluated next
+    t_try: jax.Array
+    step_try: jax.Array  # |delta| of the step that led to the candidate
+    damping: jax.Array
+    iteration: jax.Array
+    status: jax.Array  # 0 while running
+    history: jax.Array  # (B, max_iterations) best cost after each iteration
+
+
+def _solve(problem: _Problem, R0: jax.Array, t0: jax.Array, options: _Options):
+    """Runs LM on a batch; returns the final rotation, translation, iterations and status.
+
+    Each iteration evaluates one candidate (cost, H and g in one pass over the points),
+    accepts it if the cost did not increase, and proposes the next candidate from the best
+    pose. The first candidate is the start, accepted unconditionally when finite.
+    """
+    dtype = R0.dtype
+    batch = R0.shape[:1]
+    state = _State(
+        R0,
+        t0,
+        jnp.full(batch, jnp.inf, dtype),
+        jnp.zeros(batch + (6, 6), dtype),
+        jnp.zeros(batch + (6,), dtype),
+        R0,
+        t0,
+        jnp.full(batch, jnp.inf, dtype),
+        jnp.full(batch, options.initial_damping, dtype),
+        jnp.zeros(batch, jnp.int32),
+        jnp.zeros(batch, jnp.int32),
+        jnp.full(batch + (options.max_iterations,), jnp.nan, dtype),
+    )
+
+    def running(state):
+        return jnp.any(state.status == 0)
+
+    def step(state):
+        active = state.status == 0
+        cost_try, _, H_try, g_try = _evaluate(problem, state.R_try, state.t_try, options, True)
+        first = state.iteration == 0
+        accept = jnp.isfinite(cost_try) & (first | (cost_try <= state.cost))
+        decrease = state.cost - cost_try
+        small_decrease = accept & ~first & (decrease <= options.cost_tolerance * state.cost)
+
+        def pick(new, old, where):
+            shape = (-1,) + (1,) * (new.ndim - 1)
+            return jnp.where(where.reshape(shape), new, old)
+
+        R, t = pick(state.R_try, state.R, accept), pick(state.t_try, state.t, accept)
+        cost, H, g = (
+            pick(a, b, accept)
+            for a, b in ((cost_try, state.cost), (H_try, state.H), (g_try, state.g))
+        )
+        damping = jnp.where(accept, state.damping * 0.3, state.damping * 4)
+        damping = jnp.where(first, state.damping, damping)
+
+        # The next candidate, from the best pose: (H + damping diag(H)) delta = -g, with
+        # Marquardt's scaling floored so that unobservable directions stay damped.
+        diagonal = jnp.diagonal(H, axis1=-2, axis2=-1)
+        floor = eps(dtype) * jnp.max(diagonal, axis=-1, keepdims=True)
+        eye = jnp.eye(6, dtype=dtype)
+        damped = H + (damping[:, None] * jnp.maximum(diagonal, floor))[:, :, None] * eye
+        delta, solved = _cholesky_solve(damped, -g)
+        T_step = _se3.exp(delta)
+        R_try = matmul(R, T_step[:, :3, :3])
+        t_try = matvec(R, T_step[:, :3, 3]) + t
+
+        iteration = state.iteration + 1
+        # The step criterion applies to the step just evaluated: if it was accepted, the pose
+        # has the quadratic accuracy of the step after it; if it was rejected, no step of
+        # that size decreases the cost, so the minimum is closer than that.
+        t_norm = jnp.sqrt(jnp.sum(t * t, axis=-1))
+        small_step = state.step_try <= options.step_tolerance * (1 + t_norm)
+        small_gradient = jnp.max(jnp.abs(g), axis=-1) <= options.gradient_tolerance * (1 + cost)
+        # A damping this large means no step decreases the cost any more: a minimum.
+        stuck = (damping > 1 / eps(dtype)) | ~solved
+        status = jnp.select(
+            [
+                ~jnp.isfinite(cost),
+                small_gradient,
+                small_decrease,
+                small_step | stuck,
+                iteration >= options.max_iterations,
+            ],
+            [
+                jnp.int32(Status.INVALID_INPUT),
+                jnp.int32(Status.CONVERGED_GRADIENT),
+                jnp.int32(Status.CONVERGED_COST),
+                jnp.int32(Status.CONVERGED_STEP),
+                jnp.int32(Status.MAX_ITERATIONS),
+            ],
+            jnp.int32(0),
+        )
+        step_try = jnp.sqrt(jnp.sum(delta * delta, axis=-1))
+        history = jnp.where(
+            jnp.arange(options.max_iterations) == state.iteration[:, None],
+            cost[:, None],
+            state.history,
+        )
+        new = _State(R, t, cost, H, g, R_try, t_try, step_try, damping, iteration, status, history)
+        return jax.tree_util.tree_map(lambda a, b: pick(a, b, active), new, state)
+
+    state = jax.lax.while_loop(running, step, state)
+    return state.R, state.t, state.iteration, state.status, state.history
+
+
+def refine(
+    K: ArrayLike,
+    T_cam_world: ArrayLike,
+    points_world: ArrayLike,
+    pixels: ArrayLike,
+    *,
+    mask: ArrayLike | None = None,
+    distortion: ArrayLike | None = None,
+    loss: str = "l2",
+    loss_scale: ArrayLike = 1.0,
+    max_iterations: int = 100,
+    step_tolerance: float | None = None,
+    cost_tolerance: float | None = None,
+    gradient_tolerance: float | None = None,
+    initial_damping: float = 1e-3,
+) -> RefineResult:
+    """Refines camera poses by minimising the reprojection error (Levenberg-Marquardt on SE(3)).
+
+    Minimises `1/2 sum_i m_i rho(|project(K, T p_i, distortion) - u_i|^2)` over
+    `T = T_cam_world` with right perturbations `T @ exp(delta)`, from the given start. The
+    counterpart of OpenCV's `solvePnPRefineLM`, batched: every leading axis is a separate
+    problem, and each problem stops on its own criteria (its state is frozen once it stops).
+
+    Gradients of `result.T_cam_world` with respect to `K`, `points_world`, `pixels`,
+    `distortion` and `loss_scale` are exact, by implicit differentiation at the optimum; the
+    starting pose gets zero gradient. Differentiate only converged results.
+
+    Args:
+      K: (..., 3, 3) intrinsics, pixels.
+      T_cam_world: (..., 4, 4) starting world-to-camera poses (rigid).
+      points_world: (..., N, 3) world points, N >= 3.
+      pixels: (..., N, 2) observed pixels of the points.
+      mask: optional (..., N) booleans; false entries (padding, known outliers) are ignored,
+        so ragged problems can be batched. Masked entries may hold any value, NaN included.
+      distortion: optional (..., 4 | 5 | 8) OpenCV distortion coefficients.
+      loss: "l2", "huber" or "cauchy" (robust losses by iterative reweighting).
+      loss_scale: (...) the robust loss's scale `c` in pixels (inlier threshold).
+      max_iterations: maximum LM iterations (accepted and rejected) per problem.
+      step_tolerance: converged when `|delta| <= step_tolerance * (1 + |t|)`; default
+        `10 eps` of the dtype.
+      cost_tolerance: converged when an accepted step decreases the cost by less than
+        `cost_tolerance * cost`; default `10 eps`.
+      gradient_tolerance: converged when `max |g| <= gradient_tolerance * (1 + cost)`;
+        default `eps`.
+      initial_damping: the starting LM damping factor (relative to diag(H)).
+
+    Returns:
+      A `RefineResult`. Problems with too few usable points, non-finite unmasked data, points
+      behind the camera at the end, or a singular Hessian are reported by `status` and are
+      never `converged`.
+
+    Raises:
+      ValueError, TypeError: bad shapes, N < 3, unknown loss, bad dtypes (at trace time).
+    """
+    if loss not in LOSSES:
+        raise ValueError(f"loss must be one of {LOSSES}, got {loss!r}")
+    if (
+        isinstance(max_iterations, bool)
+        or not isinstance(max_iterations, int)
+        or max_iterations < 1
+    ):
+        raise ValueError(f"max_iterations must be a positive int, got {max_iterations!r}")
+    named = dict(K=K, T_cam_world=T_cam_world, points_world=points_world, pixels=pixels)
+    named["loss_scale"] = loss_scale
+    if distortion is not None:
+        named["distortion"] = distortion
+    arrays = dict(zip(named, as_float_arrays(**named), strict=True))
+    K, T, P, uv = (arrays[k] for k in ("K", "T_cam_world", "points_world", "pixels"))
+    check_trailing_shape(K, "K", (3, 3))
+    check_trailing_shape(T, "T_cam_world", (4, 4))
+    check_trailing_shape(P, "points_world", (3,))
+    check_trailing_shape(uv, "pixels", (2,))
+    if P.ndim < 2 or uv.ndim < 2 or P.shape[-2] != uv.shape[-2]:
+        raise ValueError(
+            "points_world (..., N, 3) and pixels (..., N, 2) must have the same N, got "
+            f"{tuple(P.shape)} and {tuple(uv.shape)}"
+        )
+    n = P.shape[-2]
+    if n < 3:
+        raise ValueError(
+            f"refine needs at least 3 points per problem, got N = {n} {tuple(P.shape)}"
+        )
+    if mask is None:
+        mask = jnp.ones(P.shape[:-1], dtype=bool)
+    mask = jnp.asarray(mask)
+    if mask.dtype != jnp.bool_:
+        raise TypeError(f"mask must be boolean, got dtype {mask.dtype} with shape {mask.shape}")
+    dist = arrays.get("distortion")
+    if dist is not None:
+        _distortion_arg(dist)
+    batch_parts = [K.shape[:-2], T.shape[:-2], P.shape[:-2], uv.shape[:-2], mask.shape[:-1]]
+    batch_parts.append(arrays["loss_scale"].shape)
+    if dist is not None:
+        batch_parts.append(dist.shape[:-1])
+    try:
+        batch = jnp.broadcast_shapes(*batch_parts)
+    except ValueError as err:
+        raise ValueError(
+            "batch dimensions do not broadcast: "
+            f"K {K.shape}, T_cam_world {T.shape}, points_world {P.shape}, pixels {uv.shape}, "
+            f"mask {mask.shape}" + (f", distortion {dist.shape}" if dist is not None else "")
+        ) from err
+    if mask.shape[-1:] != (n,):
+        raise ValueError(f"mask must have shape (..., {n}), got {tuple(mask.shape)}")
+
+    dtype = T.dtype
+    # Gauss-Newton converges quadratically near the optimum, so stopping when the step or the
+    # relative decrease is sqrt(eps) leaves an excess of about eps (relative) in the cost.
+    options = _Options(
+        loss,
+        max_iterations,
+        eps(dtype) ** 0.5 if step_tolerance is None else float(step_tolerance),
+        eps(dtype) ** 0.5 if cost_tolerance is None else float(cost_tolerance),
+        eps(dtype) if gradient_tolerance is None else float(gradient_tolerance),
+        float(initial_damping),
+    )
+    size = 1
+    for d in batch:
+        size *= d
+
+    def flat(x, core):
+        return jnp.broadcast_to(x, batch + x.shape[x.ndim - core :]).reshape(
+            (size,) + x.shape[x.ndim - core :]
+        )
+
+    inputs = (
+        flat(K, 2),
+        flat(T, 2),
+        flat(P, 2),
+        flat(uv, 2),
+        flat(mask, 1),
+        None if dist is None else flat(dist, 1),
+        flat(arrays["loss_scale"], 0),
+    )
+    T_out, iterations, status, history = _pose_solution(options, *inputs)
+    result = _finish(options, inputs, T_out, iterations, status, history)
+    return jax.tree_util.tree_map(lambda x: x.reshape(batch + x.shape[1:]), result)
+
+
+def _problem(K, P, uv, mask, dist, loss_scale) -> _Problem:
+    finite = jnp.all(jnp.isfinite(P), axis=-1) & jnp.all(jnp.isfinite(uv), axis=-1)
+    use = mask & finite
+    clean = lambda a: jnp.where(use[..., None], a, 0.0)  # noqa: E731
+    P, uv = clean(P), clean(uv)
+    return _Problem(
+        K,
+        P[..., 0],
+        P[..., 1],
+        P[..., 2],
+        uv[..., 0],
+        uv[..., 1],
+        use.astype(P.dtype),
+        dist,
+        loss_scale,
+    )
+
+
+@functools.partial(jax.custom_vjp, nondiff_argnums=(0,))
+def _pose_solution(options, K, T0, P, uv, mask, dist, loss_scale):
+    """LM on flattened problems: `(T*, iterations, status, history)`, implicit VJP for T*."""
+    return _pose_solution_fwd(options, K, T0, P, uv, mask, dist, loss_scale)[0]
+
+
+def _pose_solution_fwd(options, K, T0, P, uv, mask, dist, loss_scale):
+    problem = _problem(K, P, uv, mask, dist, loss_scale)
+    R, t, iterations, status, history = _solve(problem, T0[:, :3, :3], T0[:, :3, 3], options)
+    T_star = _assemble(R, t)
+    return (T_star, iterations, status, history), (K, P, uv, mask, dist, loss_scale, T_star)
+
+
+def _pose_solution_bwd(options, residuals, cotangents):
+    """Implicit function theorem at the optimum, per problem.
+
+    With `G(delta, theta) = d C(T* exp(delta); theta) / d delta`, `G(0, theta) = 0` defines
+    `T*(theta)`; so `d delta / d theta = -H^-1 dG/d theta` with `H = dG / d delta` the exact
+    Hessian of the cost in the tangent space, and the VJP is `-(H^-1 ct_delta)^T dG/d theta`.
+    """
+    K, P, uv, mask, dist, loss_scale, T_star = residuals
+    ct_T = cotangents[0]
+
+    def one(ct, T_s, K_, P_, uv_, mask_, dist_, scale_):
+        zero = jnp.zeros(6, dtype=T_s.dtype)
+
+        def cost(delta, K_, P_, uv_, dist_, scale_):
+            T = matmul(T_s, _se3.exp(delta))
+            problem = _problem(
+                K_[None],
+                P_[None],
+                uv_[None],
+                mask_[None],
+                None if dist_ is None else dist_[None],
+                scale_[None],
+            )
+            return _evaluate(problem, T[None, :3, :3], T[None, :3, 3], options, False)[0][0]
+
+        _, pull_delta = jax.vjp(lambda d: matmul(T_s, _se3.exp(d)), zero)
+        (ct_delta,) = pull_delta(ct)
+        H = jax.hessian(cost)(zero, K_, P_, uv_, dist_, scale_)
+        w = jnp.linalg.solve(H, ct_delta)
+        _, pull_theta = jax.vjp(
+            lambda *theta: jax.grad(cost)(zero, *theta), K_, P_, uv_, dist_, scale_
+        )
+        return pull_theta(-w)
+
+    dK, dP, duv, ddist, dscale = jax.vmap(one)(ct_T, T_star, K, P, uv, mask, dist, loss_scale)
+    return dK, jnp.zeros_like(T_star), dP, duv, None, ddist, dscale
+
+
+_pose_solution.defvjp(_pose_solution_fwd, _pose_solution_bwd)
+
+
+def _finish(options, inputs, T_out, iterations, status, history):
+    """Final cost, RMS and status checks, computed differentiably from the refined pose."""
+    K, _, P, uv, mask, dist, loss_scale = inputs
+    problem = _problem(K, P, uv, mask, dist, loss_scale)
+    R, t = T_out[:, :3, :3], T_out[:, :3, 3]
+    cost, in_front, squared = _evaluate(problem, R, t, options, with_normal=False)
+    usable = problem.weight
+    count = jnp.sum(usable, axis=-1)
+    rms = jnp.sqrt(squared / jnp.maximum(count, 1))
+    finite_pose = jnp.all(jnp.isfinite(T_out), axis=(-2, -1)) & jnp.all(
+        jnp.isfinite(K), axis=(-2, -1)
+    )
+    bad_data = jnp.any(mask & ~(jnp.all(jnp.isfinite(P), -1) & jnp.all(jnp.isfinite(uv), -1)), -1)
+    behind = jnp.any((usable > 0) & ~in_front, axis=-1)
+    status = jnp.select(
+        [~finite_pose | bad_data, count < 3, _collinear(problem), behind],
+        [
+            jnp.int32(Status.INVALID_INPUT),
+            jnp.int32(Status.TOO_FEW_POINTS),
+            jnp.int32(Status.DEGENERATE),
+            jnp.int32(Status.POINTS_BEHIND),
+        ],
+        status,
+    )
+    converged = jnp.isin(status, jnp.asarray([int(s) for s in _CONVERGED], jnp.int32))
+    return RefineResult(T_out, cost, rms, iterations, history, converged, status)
