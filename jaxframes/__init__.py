@@ -4,6 +4,9 @@ Frames are (..., 4, 4) matrices `T_a_b` mapping frame-`b` coordinates to frame-`
 See `jaxframes.so3`, `jaxframes.se3` and `jaxframes.quaternion` for the rotation machinery.
 """
 
+from . import camera as camera
+from . import optim as optim
+from . import pose as pose
 from . import quaternion as quaternion
 from . import se3 as se3
 from . import so3 as so3
@@ -30,6 +33,7 @@ __version__ = "0.1.0"
 __all__ = [
     "apply",
     "apply_direction",
+    "camera",
     "checked",
     "compose",
     "frame",
@@ -39,7 +43,9 @@ __all__ = [
     "invert",
     "invert_rigid",
     "is_rigid",
+    "optim",
     "orthonormalize",
+    "pose",
     "quaternion",
     "relative",
     "rotation",

@@ -4,6 +4,8 @@ Rotation vectors are `exp` / `log` (also named `from_rotvec` / `to_rotvec`); qua
 wxyz unless the name says xyzw; Euler angles follow `scipy.spatial.transform.Rotation`.
 """
 
+from ._euler import from_euler as from_euler
+from ._euler import to_euler as to_euler
 from ._quaternion import from_matrix as to_quaternion
 from ._quaternion import to_matrix as from_quaternion
 from ._so3 import angle_between as angle_between
@@ -28,6 +30,7 @@ __all__ = [
     "angle_between",
     "exp",
     "from_6d",
+    "from_euler",
     "from_quaternion",
     "from_quaternion_xyzw",
     "from_rotvec",
@@ -40,6 +43,7 @@ __all__ = [
     "right_jacobian_inverse",
     "slerp",
     "to_6d",
+    "to_euler",
     "to_quaternion",
     "to_quaternion_xyzw",
     "to_rotvec",
