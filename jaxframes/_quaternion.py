@@ -13,7 +13,6 @@ from jax.typing import ArrayLike
 
 from . import _checking
 from ._matrix import cross, dot
-from ._numerics import safe_norm
 from ._validation import align_batch, as_float_arrays, check_trailing_shape
 
 __all__ = [
@@ -96,8 +95,15 @@ def normalize(q: ArrayLike) -> jax.Array:
       and gives NaN (its gradient is finite).
     """
     q = _quaternion_arg(q)
-    norm = safe_norm(q, keepdims=True)
-    unit = q / jnp.where(norm == 0, jnp.nan, norm)
+    # Divide by the largest component first: the squares of the norm then neither underflow
+    # nor overflow (in float32, (1e-20)**2 is 0 and (1e20)**2 is inf). q / |q| does not change
+    # under a positive scale, so the scale is a constant for differentiation (which also keeps
+    # 1 / scale**2 out of the derivative). Double where at q == 0: NaN value, finite gradient.
+    scale = jax.lax.stop_gradient(jnp.max(jnp.abs(q), axis=-1, keepdims=True))
+    is_zero = scale == 0
+    scaled = q / jnp.where(is_zero, 1.0, scale)
+    norm = jnp.sqrt(jnp.where(is_zero, 1.0, jnp.sum(scaled * scaled, axis=-1, keepdims=True)))
+    unit = jnp.where(is_zero, jnp.nan, scaled / norm)
     return jnp.where(unit[..., :1] < 0, -unit, unit)
 
 

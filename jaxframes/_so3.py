@@ -276,13 +276,16 @@ def _nearest_rotation_jvp(primals, tangents):
     # (tr(S) I - S) w = vee(R^T dM - dM^T R) (differentiating M = R S and taking the skew part).
     # This avoids the SVD's derivative, which is NaN whenever two singular values coincide
     # (for instance at M = I) although the projection is smooth there.
+    # S is formed from M / max|M| (and w divided by that scale), so that det3(A) neither
+    # overflows nor underflows for badly scaled M, as the primal's SVD does not.
     (M,), (dM,) = primals, tangents
     R = _nearest_rotation(M)
-    S = matmul(transpose(R), M)
+    scale = jnp.max(jnp.abs(M), axis=(-2, -1))
+    S = matmul(transpose(R), M / scale[..., None, None])
     X = matmul(transpose(R), dM)
     rhs = 2 * vee(X)
     A = trace(S)[..., None, None] * eye_like(S) - 0.5 * (S + transpose(S))
-    w = jnp.sum(adjugate3(A) * rhs[..., None, :], axis=-1) / det3(A)[..., None]
+    w = jnp.sum(adjugate3(A) * rhs[..., None, :], axis=-1) / (det3(A) * scale)[..., None]
     return R, matmul(R, hat(w))
 
 
