@@ -200,33 +200,17 @@ def _evaluate(problem: _Problem, R: jax.Array, t: jax.Array, options: _Options, 
     return cost, in_front, matmul(matmul(transpose(D), H), D), matvec(transpose(D), g)
 
 
-def _cholesky(A: jax.Array) -> tuple[jax.Array, jax.Array]:
-    """Cholesky factor of (B, n, n) symmetric matrices, column by column, and the pivots.
-
-    Returns `(L, pivots)`; where a pivot is not positive the matrix is not positive definite
-    and `L` is finite garbage. Column operations vectorised over the batch: LAPACK's batched
-    routines on CPU loop over the batch, and a fully unrolled factorisation compiles slowly.
-    """
-    n = A.shape[-1]
-    columns = []  # columns[j]: (B, n) column j of L, zero above the diagonal
-    pivots = []
-    for j in range(n):
-        column = A[:, :, j]
-        for k in range(j):
-            column = column - columns[k] * columns[k][:, j : j + 1]
-        pivot = column[:, j]
-        pivots.append(pivot)
-        root = jnp.sqrt(jnp.where(pivot > 0, pivot, 1.0))
-        columns.append(jnp.where(jnp.arange(n) >= j, column / root[:, None], 0.0))
-    return jnp.stack(columns, axis=-1), jnp.stack(pivots, axis=-1)
-
-
 def _cholesky_solve(A: jax.Array, b: jax.Array) -> tuple[jax.Array, jax.Array]:
-    """Solves `A x = b` for (B, n, n) symmetric positive definite `A`; `(x, ok)`."""
-    L, pivots = _cholesky(A)
-    y = jax.lax.linalg.triangular_solve(L, b[..., None], left_side=True, lower=True)
-    x = jax.lax.linalg.triangular_solve(L, y, left_side=True, lower=True, transpose_a=True)
-    return x[..., 0], jnp.all(pivots > 0, axis=-1)
+    """Solves `A x = b` for (B, n, n) symmetric positive definite `A`; `(x, ok)`.
+
+    LAPACK's Cholesky (`cho_factor`, `cho_solve`). Measured on XLA CPU for (1000, 6, 6),
+    float32, against a factorisation unrolled into element-wise operations: 0.1 s compile
+    against 0.56 s, 14 us against 10-50 us for one system, 400 us against 64-94 us for 1000.
+    A matrix that is not positive definite gives NaN, reported as `ok = False`.
+    """
+    factor = jax.scipy.linalg.cho_factor(A, lower=True)
+    x = jax.scipy.linalg.cho_solve(factor, b[..., None])[..., 0]
+    return x, jnp.all(jnp.isfinite(x), axis=-1)
 
 
 def _collinear(problem: _Problem) -> jax.Array:
