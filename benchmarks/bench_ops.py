@@ -26,7 +26,6 @@ import importlib.metadata
 import json
 import os
 import platform
-import statistics
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -35,6 +34,7 @@ from pathlib import Path
 import jax
 import jax.numpy as jnp
 import numpy as np
+from _timing import median_seconds
 
 import jaxframes as jf
 
@@ -223,16 +223,6 @@ def _cases(include_jaxlie: bool) -> list[Case]:
     return cases
 
 
-def _median_seconds(fn: Callable, args: tuple, repeats: int) -> float:
-    jax.block_until_ready(fn(*args))  # warm-up
-    times = []
-    for _ in range(repeats):
-        start = time.perf_counter()
-        jax.block_until_ready(fn(*args))
-        times.append(time.perf_counter() - start)
-    return statistics.median(times)
-
-
 def _nbytes(tree) -> int:
     return sum(np.asarray(x).nbytes for x in jax.tree_util.tree_leaves(tree))
 
@@ -240,7 +230,7 @@ def _nbytes(tree) -> int:
 def _copy_floor(total_bytes: int, dtype, repeats: int) -> float:
     n = max(total_bytes // (2 * np.dtype(dtype).itemsize), 1)
     buffer = jnp.ones((n,), dtype=dtype)
-    return _median_seconds(jax.jit(lambda x: x + 1), (buffer,), repeats)
+    return median_seconds(jax.jit(lambda x: x + 1), (buffer,), repeats)
 
 
 def run(sizes, dtypes, repeats, include_jaxlie=True, only=None):
@@ -267,7 +257,7 @@ def run(sizes, dtypes, repeats, include_jaxlie=True, only=None):
                         # NumPy on 1e7 4x4 inverses takes minutes; skip where it would dominate.
                         if n > 10**6 and case.name.startswith("invert"):
                             continue
-                        row[impl + "_s"] = _median_seconds(fn, inputs, max(1, repeats // 2))
+                        row[impl + "_s"] = median_seconds(fn, inputs, max(1, repeats // 2))
                         continue
                     args = jax_inputs
                     if impl == "jaxlie":
@@ -277,7 +267,7 @@ def run(sizes, dtypes, repeats, include_jaxlie=True, only=None):
                     start = time.perf_counter()
                     compiled = jitted.lower(*args).compile()
                     row[impl + "_compile_s"] = time.perf_counter() - start
-                    row[impl + "_s"] = _median_seconds(compiled, args, repeats)
+                    row[impl + "_s"] = median_seconds(compiled, args, repeats)
                 row["floor_s"] = _copy_floor(_nbytes(inputs) + out_bytes, dtype, repeats)
                 rows.append(row)
                 print(_format_row(row), flush=True)

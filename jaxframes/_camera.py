@@ -17,6 +17,8 @@ explicit converters `opencv_to_opengl` / `opengl_to_opencv`.
 
 from __future__ import annotations
 
+import functools
+
 import jax
 import jax.numpy as jnp
 from jax.typing import ArrayLike
@@ -139,7 +141,8 @@ def undistort(xy_distorted: ArrayLike, distortion: ArrayLike, *, iterations: int
     converges quadratically where OpenCV's fixed-point iteration converges linearly; 20 steps
     reach machine precision for any lens OpenCV can calibrate within its field of view. Outside
     the region where the model is invertible the result is meaningless, as in OpenCV.
-    Gradients flow through the unrolled steps.
+    Gradients are those of the exact inverse, by implicit differentiation of
+    `distort(xy) = xy_distorted` (not through the unrolled steps).
 
     Args:
       xy_distorted: (..., 2) distorted normalised coordinates (`K^-1` applied to pixels).
@@ -162,16 +165,39 @@ def _undistort(target: jax.Array, distortion: jax.Array, iterations: int) -> jax
     shape = jnp.broadcast_shapes(target.shape, distortion.shape[:-1] + (2,))
     target = jnp.broadcast_to(target, shape)
     coefficients = jnp.broadcast_to(distortion, shape[:-1] + distortion.shape[-1:])
+    return _newton_undistort(target, coefficients, iterations)
 
+
+def _solve_symmetric_2x2(jacobian, r: jax.Array) -> jax.Array:
+    """`J^-1 r` for the symmetric Jacobian entries `(j_xx, j_xy, j_yy)` of `_distort`."""
+    j_xx, j_xy, j_yy = jacobian
+    r_x, r_y = r[..., 0:1], r[..., 1:2]
+    det = j_xx * j_yy - j_xy * j_xy
+    return jnp.concatenate([j_yy * r_x - j_xy * r_y, j_xx * r_y - j_xy * r_x], axis=-1) / det
+
+
+@functools.partial(jax.custom_jvp, nondiff_argnums=(2,))
+def _newton_undistort(target: jax.Array, coefficients: jax.Array, iterations: int) -> jax.Array:
+    """Newton's method on `distort(xy) = target` (arguments of one batch shape)."""
     xy = target
     for _ in range(iterations):
-        distorted, (j_xx, j_xy, j_yy) = _distort_with_jacobian(xy, coefficients)
-        r = distorted - target
-        r_x, r_y = r[..., 0:1], r[..., 1:2]
-        det = j_xx * j_yy - j_xy * j_xy
-        step = jnp.concatenate([j_yy * r_x - j_xy * r_y, j_xx * r_y - j_xy * r_x], axis=-1)
-        xy = xy - step / det
+        distorted, jacobian = _distort_with_jacobian(xy, coefficients)
+        xy = xy - _solve_symmetric_2x2(jacobian, distorted - target)
     return xy
+
+
+@_newton_undistort.defjvp
+def _newton_undistort_jvp(iterations, primals, tangents):
+    # Implicit differentiation of distort(xy, c) = target at the solution:
+    # J d xy + (d distort / d c) dc = d target. Differentiating through the unrolled Newton
+    # steps instead gives the same values at convergence but compiles ~10x slower (measured:
+    # 22 s for jit(grad(undistort)) with 20 steps on XLA CPU, against 2 s).
+    target, coefficients = primals
+    d_target, d_coefficients = tangents
+    xy = _newton_undistort(target, coefficients, iterations)
+    _, jacobian = _distort_with_jacobian(xy, coefficients)
+    _, d_distorted = jax.jvp(lambda c: _distort(xy, c), (coefficients,), (d_coefficients,))
+    return xy, _solve_symmetric_2x2(jacobian, d_target - d_distorted)
 
 
 def in_front(points_cam: ArrayLike) -> jax.Array:

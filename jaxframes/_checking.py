@@ -53,7 +53,8 @@ def checked(fn: Callable[..., Any]) -> Callable[..., tuple[checkify.Error, Any]]
     passed, otherwise the first failure's message; `error.throw()` raises it. The wrapper can be
     `jax.jit`-ed and `jax.vmap`-ed. It checks:
 
-      * `invert`, `to_local`: the 3x3 block is singular to working precision;
+      * `invert`, `to_local`, `relative` (its `T_w_a`): the 3x3 block is singular to working
+        precision;
       * `invert_rigid`: the frame is not rigid (`is_rigid` is false);
       * quaternion consumers (`quaternion.rotate`, `quaternion.to_matrix`,
         `so3.from_quaternion`): the quaternion's norm differs from 1 by more than
@@ -91,14 +92,14 @@ def unit_quaternion(q: jax.Array, where: str) -> None:
     _check(~bad, f"{where}: q is not a unit quaternion (| |q| - 1 | = {{worst}})", worst=worst)
 
 
-def invertible(singular: jax.Array, det: jax.Array, where: str) -> None:
-    """Checks that no frame's 3x3 block was found singular."""
+def invertible(singular: jax.Array, det: jax.Array, where: str, name: str = "T") -> None:
+    """Checks that no frame's 3x3 block was found singular; `name` is the frame argument."""
     if not _enabled():
         return
     first = jnp.min(jnp.where(singular, jnp.abs(det), jnp.inf))
     _check(
         ~singular,
-        f"{where}: the 3x3 block of T is singular to working precision (|det| = {{det}})",
+        f"{where}: the 3x3 block of {name} is singular to working precision (|det| = {{det}})",
         det=first,
     )
 

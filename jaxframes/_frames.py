@@ -13,14 +13,16 @@ All products are element-wise formulas (see `_matrix`), which XLA fuses into one
 
 from __future__ import annotations
 
+import operator
 from collections.abc import Sequence
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 from jax.typing import ArrayLike, DTypeLike
 
 from . import _checking
-from ._matrix import adjugate3, det3, eye_like, matmul, matvec, transpose
+from ._matrix import adjugate3, det3, det3_pivoted, eye_like, matmul, matvec, transpose
 from ._numerics import eps
 from ._so3 import project
 from ._validation import align_batch, as_float_arrays, check_trailing_shape
@@ -66,7 +68,9 @@ def identity(shape: int | Sequence[int] = (), dtype: DTypeLike | None = None) ->
     Returns:
       (*shape, 4, 4) identity matrices.
     """
-    shape = (shape,) if isinstance(shape, int) else tuple(shape)
+    # operator.index accepts Python and NumPy integers and rejects floats.
+    shape = (shape,) if np.ndim(shape) == 0 else tuple(shape)
+    shape = tuple(operator.index(n) for n in shape)
     dtype = jnp.zeros((), dtype=float if dtype is None else dtype).dtype
     if not jnp.issubdtype(dtype, jnp.floating):
         raise TypeError(f"dtype must be a floating dtype, got {dtype}")
@@ -199,28 +203,73 @@ def apply_direction(T: ArrayLike, directions: ArrayLike) -> jax.Array:
     return _apply_linear(T, directions, "directions", with_translation=False)
 
 
-def _general_inverse(T: jax.Array, where: str) -> jax.Array:
+def _power_of_two(x: jax.Array) -> jax.Array:
+    """`2 ** floor(log2(x))` for positive normal `x`, else 1; exact (masks the exponent bits).
+
+    The bits of +inf are exactly the exponent field. A few operations, where `jnp.frexp` and
+    `jnp.ldexp` lower to over 100 (`invert` lowers to 216 instead of 306).
+    """
+    int_dtype = jnp.dtype(f"int{8 * x.dtype.itemsize}")
+    mask = jax.lax.bitcast_convert_type(jnp.asarray(jnp.inf, x.dtype), int_dtype)
+    p = jax.lax.bitcast_convert_type(jax.lax.bitcast_convert_type(x, int_dtype) & mask, x.dtype)
+    return jnp.where((p == 0) | (p == jnp.inf), jnp.ones_like(p), p)
+
+
+def _general_inverse(T: jax.Array, where: str, name: str = "T") -> tuple[jax.Array, jax.Array]:
+    """`(T^-1, singular)`, with finite garbage in `T^-1` where `singular`.
+
+    Callers finish their arithmetic on it and then put NaN where `singular` (`_nan_where`):
+    the double-where pattern, so that derivatives stay finite (zero for singular frames, no
+    NaN leaking through `0 * NaN` into the gradients of masked losses).
+    """
     M, t = T[..., :3, :3], T[..., :3, 3]
-    det = det3(M)
-    # Hadamard's bound |det M| <= |c1| |c2| |c3| makes this ratio a scale-free measure of how
-    # far the axes are from linearly dependent; below a few eps the inverse is noise.
-    column_norms = jnp.sqrt(jnp.sum(M * M, axis=-2))
-    volume = column_norms[..., 0] * column_norms[..., 1] * column_norms[..., 2]
-    singular = ~(jnp.abs(det) > 8 * eps(T.dtype) * volume)
-    _checking.invertible(singular, det, where)
-    M_inv = adjugate3(M) / jnp.where(singular, jnp.nan, det)[..., None, None]
-    return _assemble(M_inv, -matvec(M_inv, t))
+    # Divide every column by a power of two (exact) so that its largest entry is in [1, 2):
+    # M^-1 = D^-1 (M D^-1)^-1. Nothing below can then overflow or underflow (axes of length
+    # 1e15 in float32, or of very different lengths), and the singularity test is column-scale
+    # free.
+    scale = _power_of_two(jax.lax.stop_gradient(jnp.max(jnp.abs(M), axis=-2)))  # (..., 3)
+    MD = M / scale[..., None, :]
+    # Cramer's rule with a pivoted determinant: see `det3_pivoted` for why not `det3`.
+    det = det3_pivoted(MD)
+    adj = adjugate3(MD)
+    # Singular to working precision: |det| / (|adj|_F |MD|_F), within a factor 3 of 1 / cond(MD),
+    # is below 8 eps (rank 2), or |adj|_F / |MD|_F**2 is (rank 1, where adj is rounding noise).
+    # Measured on 2e5 random rank-2 and rank-1 blocks: at most 0.8 eps and 0.4 eps.
+    M_norm = jnp.sqrt(jnp.sum(MD * MD, axis=(-2, -1)))
+    adj_norm = jnp.sqrt(jnp.sum(adj * adj, axis=(-2, -1)))
+    threshold = 8 * eps(T.dtype)
+    singular = ~(
+        (jnp.abs(det) > threshold * adj_norm * M_norm) & (adj_norm > threshold * M_norm**2)
+    )
+    det_M = det * scale[..., 0] * scale[..., 1] * scale[..., 2]
+    _checking.invertible(singular, det_M, where, name)
+    # The division never sees a zero determinant (the first where of a double where).
+    safe_det = jnp.where(singular, 1, det)[..., None, None]
+    M_inv = adj / (safe_det * scale[..., :, None])
+    return _assemble(M_inv, -matvec(M_inv, t)), singular
+
+
+def _nan_where(singular: jax.Array, x: jax.Array, kind: str) -> jax.Array:
+    """NaN in the points (`kind="points"`, (..., 3)) or the top 3x4 block of the frames
+    (`kind="frames"`, (..., 4, 4)) where `singular` (...), of the same rank of batch axes."""
+    if kind == "points":
+        return jnp.where(singular[..., None], jnp.nan, x)
+    top = (jnp.arange(4) < 3).reshape((1,) * singular.ndim + (4, 1))
+    return jnp.where(singular[..., None, None] & top, jnp.nan, x)
 
 
 def invert(T: ArrayLike) -> jax.Array:
     """The inverse of any frame with an invertible 3x3 block (seed eq 14, remark after eq 16).
 
     `[[M^-1, -M^-1 t], [0, 1]]` with `M^-1 = adj(M) / det(M)` in closed form (Cramer's rule),
-    exact for skewed and scaled axes too. For rigid frames `invert_rigid` is cheaper and equal.
+    the determinant computed with partial pivoting, so that the relative error is about
+    `eps * cond(M)` for skewed, scaled and nearly singular axes alike (as for LAPACK's LU).
+    For rigid frames `invert_rigid` is cheaper and equal.
 
-    A frame whose axes are linearly dependent to working precision
-    (`|det M| <= 8 eps |c1| |c2| |c3|`) has no inverse: every entry of its result is NaN, never
-    finite garbage. `jaxframes.checked` reports it.
+    A frame whose axes are linearly dependent to working precision (condition number of the
+    block, its columns scaled to comparable lengths, above `1 / (24 eps)` to `1 / (8 eps)`:
+    2e14 to 6e14 in float64, 3.5e5 to 1e6 in float32) has no inverse: every entry of its
+    result is NaN, never finite garbage. `jaxframes.checked` reports it.
 
     Args:
       T: (..., 4, 4) frames `T_a_b`.
@@ -228,7 +277,8 @@ def invert(T: ArrayLike) -> jax.Array:
     Returns:
       (..., 4, 4) frames `T_b_a`.
     """
-    return _general_inverse(_frame_arg(T), "invert")
+    T_inv, singular = _general_inverse(_frame_arg(T), "invert")
+    return _nan_where(singular, T_inv, "frames")
 
 
 def invert_rigid(T: ArrayLike) -> jax.Array:
@@ -266,15 +316,18 @@ def relative(T_w_a: ArrayLike, T_w_b: ArrayLike) -> jax.Array:
     T_w_a, T_w_b = as_float_arrays(T_w_a=T_w_a, T_w_b=T_w_b)
     check_trailing_shape(T_w_a, "T_w_a", (4, 4))
     check_trailing_shape(T_w_b, "T_w_b", (4, 4))
-    return compose(_general_inverse(T_w_a, "relative"), T_w_b)
+    # Broadcast here, so that a batch mismatch names relative's arguments, not compose's.
+    T_w_a, T_w_b = align_batch((T_w_a, 2, "T_w_a"), (T_w_b, 2, "T_w_b"))
+    T_a_w, singular = _general_inverse(T_w_a, "relative", "T_w_a")
+    return _nan_where(singular, compose(T_a_w, T_w_b), "frames")
 
 
 def to_local(T: ArrayLike, points: ArrayLike) -> jax.Array:
     """World -> frame coordinates by solving the seed's linear system (eq 14).
 
-    For `T = T_world_c = [[M, O_c], [0, 1]]` this solves `M p_c = p_world - O_c` (Cramer's rule,
-    closed form) for any invertible `M`, skewed axes included. Points of a singular frame are
-    NaN (see `invert`).
+    For `T = T_world_c = [[M, O_c], [0, 1]]` this solves `M p_c = p_world - O_c` (by the inverse
+    of `invert`, in closed form) for any invertible `M`, skewed axes included. Points of a
+    singular frame are NaN (see `invert`).
 
     Args:
       T: (..., 4, 4) frames `T_world_c`.
@@ -284,8 +337,12 @@ def to_local(T: ArrayLike, points: ArrayLike) -> jax.Array:
       (..., 3) points in frame `c`.
     """
     T, points = as_float_arrays(T=T, points=points)
+    # Every static check before any arithmetic, so that bad input fails before it costs work.
     check_trailing_shape(T, "T", (4, 4))
-    return _apply_linear(_general_inverse(T, "to_local"), points, "points", True)
+    check_trailing_shape(points, "points", (3,))
+    T, points = align_batch((T, 2, "T"), (points, 1, "points"))
+    T_c_world, singular = _general_inverse(T, "to_local")
+    return _nan_where(singular, _apply_linear(T_c_world, points, "points", True), "points")
 
 
 def is_rigid(T: ArrayLike, atol: float | None = None) -> jax.Array:

@@ -18,6 +18,7 @@ __all__ = [
     "transpose",
     "det3",
     "adjugate3",
+    "det3_pivoted",
     "cross",
     "dot",
     "trace",
@@ -84,3 +85,34 @@ def adjugate3(a: jax.Array) -> jax.Array:
     """
     c0, c1, c2 = a[..., :, 0], a[..., :, 1], a[..., :, 2]
     return jnp.stack([cross(c1, c2), cross(c2, c0), cross(c0, c1)], axis=-2)
+
+
+def det3_pivoted(a: jax.Array) -> jax.Array:
+    """Determinant of `(..., 3, 3)` matrices by one step of Gaussian elimination with partial
+    pivoting, then the 2x2 determinant of the Schur complement.
+
+    Accurate to about `eps * cond(a)` relative, like LAPACK's LU (GEPP is backward stable;
+    Higham, "Accuracy and Stability of Numerical Algorithms", 2nd ed., ch. 9 and 14). The triple
+    product `det3` is not: its error is `eps |c0| |c1| |c2|`, i.e. `eps * cond**2` relative for
+    singular values `(1, s, s)`. Dividing the adjugate by this determinant gives an inverse
+    accurate to `eps * cond` (the adjugate's own error is `eps * cond` normwise); with `det3`
+    the inverse was off by 2.6e4 `eps * cond` at cond = 1e6 in float64 (measured), with this
+    determinant by 0.21, the same as a full pivoted elimination.
+
+    Pivots are chosen with `jnp.where`, without data-dependent control flow. A zero column
+    gives a zero determinant (its pivot is replaced by 1 inside the elimination, so no NaN).
+    """
+    r = [[a[..., i, j] for j in range(3)] for i in range(3)]
+    sign = jnp.ones_like(r[0][0])
+    for i in (1, 2):  # bring the largest |a[i, 0]| to row 0; a row swap flips the sign
+        swap = jnp.abs(r[i][0]) > jnp.abs(r[0][0])
+        r[0], r[i] = (
+            [jnp.where(swap, y, x) for x, y in zip(r[0], r[i], strict=True)],
+            [jnp.where(swap, x, y) for x, y in zip(r[0], r[i], strict=True)],
+        )
+        sign = jnp.where(swap, -sign, sign)
+    pivot = r[0][0]
+    safe = jnp.where(pivot == 0, jnp.ones_like(pivot), pivot)
+    # Schur complement b = a[1:, 1:] - a[1:, :1] a[:1, 1:] / pivot.
+    b = [[r[i][j] - r[i][0] / safe * r[0][j] for j in (1, 2)] for i in (1, 2)]
+    return sign * pivot * (b[0][0] * b[1][1] - b[0][1] * b[1][0])

@@ -95,7 +95,7 @@ def _pnp_one(K, P, uv, mask, distortion):
         x, y = xy[:, 0], xy[:, 1]
     # World points centred and scaled (Hartley's normalisation), principal axes by PCA.
     centroid = jnp.sum(w[:, None] * P, 0) / jnp.maximum(count, 1)
-    D = (P - centroid) * w[:, None]
+    D = (P - centroid[None, :]) * w[:, None]
     covariance = D.T @ D / jnp.maximum(count, 1)
     values, axes = jnp.linalg.eigh(covariance)  # ascending
     scale = jnp.sqrt(jnp.maximum(values[2], jnp.finfo(dtype).tiny))
@@ -143,8 +143,8 @@ def _pnp_one(K, P, uv, mask, distortion):
 
     R = jnp.where(planar, R_planar, R_general)
     t = _translation_for_rotation(R, P, x, y, w)
-    depth = (jnp.einsum("ij,nj->ni", R, P) + t)[:, 2]
-    behind = jnp.sum(w * (depth <= 0)) > 0
+    depth = (jnp.einsum("ij,nj->ni", R, P) + t[None, :])[:, 2]
+    behind = jnp.any((w > 0) & (depth <= 0))
     needed = jnp.where(planar, 4, 6)
     status = jnp.select(
         [invalid, count < needed, collinear, behind],

@@ -209,6 +209,7 @@ def retract(T: ArrayLike, delta: ArrayLike) -> jax.Array:
     T, delta = as_float_arrays(T=T, delta=delta)
     check_trailing_shape(T, "T", (4, 4))
     check_trailing_shape(delta, "delta", (6,))
+    T, delta = align_batch((T, 2, "T"), (delta, 1, "delta"))
     return compose(T, exp(delta))
 
 
@@ -226,6 +227,7 @@ def local(T_0: ArrayLike, T_1: ArrayLike) -> jax.Array:
     T_0, T_1 = as_float_arrays(T_0=T_0, T_1=T_1)
     check_trailing_shape(T_0, "T_0", (4, 4))
     check_trailing_shape(T_1, "T_1", (4, 4))
+    T_0, T_1 = align_batch((T_0, 2, "T_0"), (T_1, 2, "T_1"))
     return log(compose(invert_rigid(T_0), T_1))
 
 

@@ -65,13 +65,19 @@ def rotation_matrices(rng: np.random.Generator, n: int, kind: str = "uniform") -
     return rodrigues(rotvecs(rng, n, kind))
 
 
+def skew_np(w) -> np.ndarray:
+    """(..., 3, 3) float64 cross-product matrices of (..., 3) vectors (NumPy reference)."""
+    w = np.asarray(w, dtype=np.float64)
+    K = np.zeros(w.shape[:-1] + (3, 3))
+    K[..., 0, 1], K[..., 0, 2], K[..., 1, 2] = -w[..., 2], w[..., 1], -w[..., 0]
+    return K - np.swapaxes(K, -1, -2)
+
+
 def rodrigues(phi: np.ndarray) -> np.ndarray:
     """Float64 NumPy reference for so3.exp (independent of jaxframes)."""
     phi = np.asarray(phi, dtype=np.float64)
     theta = np.linalg.norm(phi, axis=-1)[..., None, None]
-    K = np.zeros(phi.shape[:-1] + (3, 3))
-    K[..., 0, 1], K[..., 0, 2], K[..., 1, 2] = -phi[..., 2], phi[..., 1], -phi[..., 0]
-    K = K - np.swapaxes(K, -1, -2)
+    K = skew_np(phi)
     with np.errstate(invalid="ignore", divide="ignore"):
         a = np.where(theta < 1e-4, 1 - theta**2 / 6 + theta**4 / 120, np.sin(theta) / theta)
         b = np.where(

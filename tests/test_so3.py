@@ -31,6 +31,7 @@ from _samples import (
     assert_quaternions_close,
     rotation_matrices,
     rotvecs,
+    skew_np,
     tol,
     unit_vectors,
 )
@@ -150,13 +151,6 @@ def _mp_coefficients_of(phi: tuple[float, float, float]) -> tuple[float, ...]:
         )
 
 
-def _np_hat(phi):
-    phi = np.asarray(phi, dtype=np.float64)
-    K = np.zeros(phi.shape[:-1] + (3, 3))
-    K[..., 0, 1], K[..., 0, 2], K[..., 1, 2] = -phi[..., 2], phi[..., 1], -phi[..., 0]
-    return K - np.swapaxes(K, -1, -2)
-
-
 def _mp_exp(phi):
     """Rodrigues' formula `cos t I + sin t/t K + (1 - cos t)/t^2 phi phi^T`, coefficients from
     mpmath: within a few ulps (absolute) of the exact rotation, near pi too."""
@@ -164,7 +158,7 @@ def _mp_exp(phi):
     outer = phi[..., :, None] * phi[..., None, :]
     return (
         cos[..., None, None] * np.eye(3)
-        + a[..., None, None] * _np_hat(phi)
+        + a[..., None, None] * skew_np(phi)
         + (b[..., None, None] * outer)
     )
 
@@ -176,7 +170,7 @@ def _ref_jacobians(phi):
     Returns Jl, Jr, Jl^-1, Jr^-1.
     """
     _, b, c, d, _ = np.moveaxis(_mp_coefficients(phi), -1, 0)
-    K = _np_hat(phi)
+    K = skew_np(phi)
     K2 = K @ K
     eye = np.eye(3)
     b, c, d = b[..., None, None], c[..., None, None], d[..., None, None]
@@ -540,7 +534,7 @@ def test_hat_vee(dtype):
         [M64[:, 2, 1] - M64[:, 1, 2], M64[:, 0, 2] - M64[:, 2, 0], M64[:, 1, 0] - M64[:, 0, 1]], -1
     )
     assert_close(vee(M), expected, tol(dtype))
-    np.testing.assert_array_equal(_np(hat(vee(M))), _np_hat(_np(vee(M))))
+    np.testing.assert_array_equal(_np(hat(vee(M))), skew_np(_np(vee(M))))
 
 
 # ----------------------------------------------------------------------------------------
@@ -647,7 +641,7 @@ FUNCTIONS = {
     "exp": (so3.exp, lambda p, dt: (p.astype(dt),)),
     "log": (so3.log, lambda p, dt: (_matrices_at(p, dt),)),
     "hat": (so3.hat, lambda p, dt: (p.astype(dt),)),
-    "vee": (so3.vee, lambda p, dt: (_np_hat(p).astype(dt),)),
+    "vee": (so3.vee, lambda p, dt: (skew_np(p).astype(dt),)),
     "left_jacobian": (so3.left_jacobian, lambda p, dt: (p.astype(dt),)),
     "right_jacobian": (so3.right_jacobian, lambda p, dt: (p.astype(dt),)),
     "left_jacobian_inverse": (so3.left_jacobian_inverse, lambda p, dt: (p.astype(dt),)),
@@ -831,7 +825,7 @@ def test_derivatives_of_log(dtype):
     _, dexp = _jacobian(dtype, "exp")
     rows = _angle(GRADIENT_PHI) < np.pi - 1e-9
     _, _, Jl_inv, Jr_inv = _ref_jacobians(_scipy_log(R0))
-    hats = _np_hat(np.eye(3))  # hat(e_k)
+    hats = skew_np(np.eye(3))  # hat(e_k)
     left = np.einsum("bijl,kjm,bml->bik", dlog, hats, R0)
     right = np.einsum("bijl,bjm,kml->bik", dlog, R0, hats)
     log_exp = np.einsum("bijl,bjlk->bik", dlog, dexp)

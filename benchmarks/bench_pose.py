@@ -1,0 +1,236 @@
+"""Pose refinement: jaxframes.pose.refine against OpenCV on the same generated problems.
+
+Problems: a 640x480 camera (f = 520 px), 50-200 points 4-8 m in front of it (ragged, padded
+with a mask), 0.5-1 px Gaussian pixel noise. Starts: the ground truth rotated by 5 degrees
+about a random axis and translated by 5% of its distance ("base"), and 30 degrees / 30%
+("hard"). Solvers, all in this one process:
+
+* jaxframes: `refine` batched over all problems (float32 and float64), and single-problem
+  latency (jitted, warm);
+* OpenCV `solvePnPRefineLM` from the same start (its default criteria, and tight criteria),
+  and `solvePnP(SOLVEPNP_ITERATIVE)` with `useExtrinsicGuess` from the same start;
+* a tight float64 optimum (the lower of OpenCV-tight and jaxframes-float64-tight costs), to
+  report the excess RMS of each solver over the optimum.
+
+    python benchmarks/bench_pose.py              # 1000 problems per set
+    python benchmarks/bench_pose.py --problems 200 --quick
+
+Results: `benchmarks/results/pose.json` and a markdown summary on stdout.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+import cv2
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+jax.config.update("jax_enable_x64", True)  # float32 runs pass float32 arrays explicitly
+
+from _timing import median_seconds  # noqa: E402
+
+import jaxframes as jf  # noqa: E402
+
+K = np.array([[520.0, 0.0, 319.5], [0.0, 520.0, 239.5], [0.0, 0.0, 1.0]])
+MAX_POINTS = 200
+
+
+def make_problems(rng, count, rotation_deg, translation_frac):
+    """Ragged problems padded to MAX_POINTS, with their ground truth and starts."""
+    T_true = np.zeros((count, 4, 4))
+    T_start = np.zeros((count, 4, 4))
+    points = np.zeros((count, MAX_POINTS, 3))
+    pixels = np.zeros((count, MAX_POINTS, 2))
+    mask = np.zeros((count, MAX_POINTS), dtype=bool)
+    sizes = rng.integers(50, MAX_POINTS + 1, count)
+    for i, n in enumerate(sizes):
+        xi = np.concatenate([rng.normal(0, 1.0, 3), rng.normal(0, 0.5, 3)])
+        T = np.asarray(jf.se3.exp(xi))
+        depth = rng.uniform(4, 8, n)
+        uv = rng.uniform([10, 10], [630, 470], (n, 2))
+        p_cam = np.column_stack([(uv - K[:2, 2]) / np.diag(K)[:2] * depth[:, None], depth])
+        points[i, :n] = (p_cam - T[:3, 3]) @ T[:3, :3]  # R^T (p - t)
+        pixels[i, :n] = uv + rng.normal(0, rng.uniform(0.5, 1.0), (n, 2))
+        mask[i, :n] = True
+        axis = rng.normal(size=3)
+        axis /= np.linalg.norm(axis)
+        start = T.copy()
+        start[:3, :3] = T[:3, :3] @ np.asarray(jf.so3.exp(np.radians(rotation_deg) * axis))
+        direction = rng.normal(size=3)
+        direction /= np.linalg.norm(direction)
+        start[:3, 3] = T[:3, 3] + translation_frac * np.linalg.norm(T[:3, 3]) * direction
+        T_true[i], T_start[i] = T, start
+    return dict(T_true=T_true, T_start=T_start, points=points, pixels=pixels, mask=mask)
+
+
+def rms_of(T, points, pixels, mask):
+    p = points @ np.swapaxes(T[..., :3, :3], -1, -2) + T[..., None, :3, 3]
+    uv = p[..., :2] / p[..., 2:] * np.diag(K)[:2] + K[:2, 2]
+    squared = np.where(mask, np.sum((uv - pixels) ** 2, -1), 0.0)
+    return np.sqrt(squared.sum(-1) / mask.sum(-1))
+
+
+def errors(T, T_true):
+    R_rel = np.swapaxes(T[:, :3, :3], -1, -2) @ T_true[:, :3, :3]
+    cos = np.clip((np.trace(R_rel, axis1=-2, axis2=-1) - 1) / 2, -1, 1)
+    rot = np.degrees(np.arccos(cos))
+    trans = np.linalg.norm(T[:, :3, 3] - T_true[:, :3, 3], axis=-1)
+    return rot, trans
+
+
+def opencv_solve(problems, method, criteria=None):
+    out = np.zeros_like(problems["T_start"])
+    times = []
+    for i in range(len(out)):
+        m = problems["mask"][i]
+        P = np.ascontiguousarray(problems["points"][i][m])
+        uv = np.ascontiguousarray(problems["pixels"][i][m])
+        rvec, _ = cv2.Rodrigues(problems["T_start"][i][:3, :3])
+        tvec = problems["T_start"][i][:3, 3].reshape(3, 1).copy()
+        start = time.perf_counter()
+        if method == "refine_lm":
+            if criteria is None:
+                rvec, tvec = cv2.solvePnPRefineLM(P, uv, K, None, rvec, tvec)
+            else:
+                rvec, tvec = cv2.solvePnPRefineLM(P, uv, K, None, rvec, tvec, criteria)
+        else:
+            _, rvec, tvec = cv2.solvePnP(
+                P, uv, K, None, rvec, tvec, useExtrinsicGuess=True, flags=cv2.SOLVEPNP_ITERATIVE
+            )
+        times.append(time.perf_counter() - start)
+        out[i, :3, :3] = cv2.Rodrigues(rvec)[0]
+        out[i, :3, 3] = tvec.ravel()
+        out[i, 3, 3] = 1
+    return out, np.asarray(times)
+
+
+def jaxframes_solve(problems, dtype, repeats, **options):
+    Kd = jnp.asarray(K, dtype)
+    args = tuple(jnp.asarray(problems[k], dtype) for k in ("T_start", "points", "pixels")) + (
+        jnp.asarray(problems["mask"]),
+    )
+
+    def solve(T, P, uv, mask):
+        return jf.pose.refine(Kd, T, P, uv, mask=mask, **options)
+
+    jax.clear_caches()
+    start = time.perf_counter()
+    compiled = jax.jit(solve).lower(*args).compile()
+    compile_s = time.perf_counter() - start
+    seconds = median_seconds(compiled, args, repeats)
+    result = compiled(*args)
+    # Single-problem latency: one problem of the set (jitted, warm), median over calls.
+    one = tuple(a[:1] for a in args)
+    single = jax.jit(solve).lower(*one).compile()
+    latency = median_seconds(single, one, max(20, repeats * 5))
+    return result, seconds, compile_s, latency
+
+
+def summarize(name, T, problems, optimum_rms, seconds=None):
+    rot, trans = errors(T, problems["T_true"])
+    rms = rms_of(T, problems["points"], problems["pixels"], problems["mask"])
+    excess = rms - optimum_rms
+    row = {
+        "solver": name,
+        "rot_err_deg_median": float(np.median(rot)),
+        "trans_err_median": float(np.median(trans)),
+        "rms_median": float(np.median(rms)),
+        "excess_rms_p95": float(np.percentile(excess, 95)),
+        "excess_rms_max": float(excess.max()),
+        "us_per_problem": None if seconds is None else seconds / len(T) * 1e6,
+    }
+    return row, rms
+
+
+def run_set(name, problems, repeats):
+    print(f"\n## {name} set: {len(problems['T_true'])} problems")
+    tight = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_COUNT, 200, 1e-15)
+    cv_lm, cv_lm_times = opencv_solve(problems, "refine_lm")
+    cv_tight, _ = opencv_solve(problems, "refine_lm", tight)
+    cv_iter, cv_iter_times = opencv_solve(problems, "iterative")
+    ours = {}
+    for dtype in (np.float32, np.float64):
+        ours[np.dtype(dtype).name] = jaxframes_solve(problems, dtype, repeats)
+    tight64, *_ = jaxframes_solve(
+        problems, np.float64, 1, step_tolerance=1e-15, cost_tolerance=1e-15, max_iterations=200
+    )
+    args = (problems["points"], problems["pixels"], problems["mask"])
+    optimum = np.minimum(rms_of(cv_tight, *args), rms_of(np.asarray(tight64.T_cam_world), *args))
+    rows = []
+    for solver, T, seconds in (
+        ("opencv solvePnPRefineLM", cv_lm, cv_lm_times.sum()),
+        ("opencv solvePnPRefineLM tight", cv_tight, None),
+        ("opencv solvePnP ITERATIVE", cv_iter, cv_iter_times.sum()),
+    ):
+        rows.append(summarize(solver, T, problems, optimum, seconds)[0])
+    cv_rms = rms_of(cv_lm, *args)
+    report = {"set": name, "rows": rows}
+    for dtype_name, (result, seconds, compile_s, latency) in ours.items():
+        T = np.asarray(result.T_cam_world, dtype=np.float64)
+        row, rms = summarize(f"jaxframes refine {dtype_name}", T, problems, optimum, seconds)
+        row["converged_fraction"] = float(np.mean(np.asarray(result.converged)))
+        row["iterations_mean"] = float(np.mean(np.asarray(result.iterations)))
+        row["compile_s"] = compile_s
+        row["single_latency_us"] = latency * 1e6
+        row["rms_minus_opencv_p95"] = float(np.percentile(rms - cv_rms, 95))
+        rows.append(row)
+    cv_single_us = float(np.median(cv_lm_times) * 1e6)
+    cv_per_problem_us = cv_lm_times.sum() / len(cv_lm_times) * 1e6
+    report["opencv_single_us"] = cv_single_us
+    for row in rows:
+        if row["solver"].startswith("jaxframes"):
+            row["batched_speedup_vs_opencv"] = cv_per_problem_us / row["us_per_problem"]
+            row["latency_ratio_vs_opencv"] = row["single_latency_us"] / cv_single_us
+    print_rows(rows, cv_single_us)
+    return report
+
+
+def print_rows(rows, cv_single_us):
+    print(
+        "| solver | rot err deg (median) | trans err (median) | RMS px (median) | "
+        "excess RMS p95 | us/problem | converged | compile s | latency us |"
+    )
+    print("| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |")
+    for r in rows:
+        us = "-" if r["us_per_problem"] is None else f"{r['us_per_problem']:.1f}"
+        conv = f"{r['converged_fraction']:.1%}" if "converged_fraction" in r else "-"
+        comp = f"{r['compile_s']:.2f}" if "compile_s" in r else "-"
+        lat = f"{r['single_latency_us']:.0f}" if "single_latency_us" in r else "-"
+        print(
+            f"| {r['solver']} | {r['rot_err_deg_median']:.4f} | {r['trans_err_median']:.5f} | "
+            f"{r['rms_median']:.5f} | {r['excess_rms_p95']:.2e} | {us} | {conv} | {comp} | {lat} |"
+        )
+    print(f"\nOpenCV solvePnPRefineLM single-problem latency (median): {cv_single_us:.0f} us")
+    for r in rows:
+        if "batched_speedup_vs_opencv" in r:
+            print(
+                f"{r['solver']}: batched {r['batched_speedup_vs_opencv']:.1f}x faster per "
+                f"problem than the OpenCV loop; single-problem latency "
+                f"{r['latency_ratio_vs_opencv']:.2f}x OpenCV's; compile {r['compile_s']:.2f} s; "
+                f"RMS - OpenCV RMS p95 {r['rms_minus_opencv_p95']:.1e} px"
+            )
+
+
+def main():
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--problems", type=int, default=1000)
+    parser.add_argument("--quick", action="store_true", help="fewer timing repeats")
+    parser.add_argument("--out", type=Path, default=Path(__file__).parent / "results")
+    args = parser.parse_args()
+    repeats = 3 if args.quick else 7
+    rng = np.random.default_rng(0)
+    reports = [
+        run_set("base (5 deg, 5%)", make_problems(rng, args.problems, 5.0, 0.05), repeats),
+        run_set("hard (30 deg, 30%)", make_problems(rng, args.problems, 30.0, 0.30), repeats),
+    ]
+    args.out.mkdir(parents=True, exist_ok=True)
+    (args.out / "pose.json").write_text(json.dumps(reports, indent=1))
+
+
+if __name__ == "__main__":
+    main()
