@@ -7,7 +7,7 @@
 over world-to-camera poses `T = T_cam_world`, with right perturbations `T <- T @ exp(delta)`,
 `delta = (v, omega)`. The Jacobian is analytic and the Gauss-Newton normal equations are
 accumulated entry by entry from coordinate arrays of shape (batch, N), which XLA fuses into a
-few passes over the points; the 6x6 damped system is solved by an unrolled Cholesky
+single pass over the points; the 6x6 damped system is solved by LAPACK's Cholesky
 factorisation. Robust losses are handled by iteratively reweighted least squares: the weights
 `rho'(s_i)` make `g = sum_i m_i rho'(s_i) J_i^T r_i` the exact gradient of `C`.
 
@@ -166,9 +166,8 @@ def _evaluate(problem: _Problem, R: jax.Array, t: jax.Array, options: _Options, 
     squared = ru * ru + rv * rv
     rho, weight = _robust(squared, options.loss, problem.loss_scale[:, None])
     usable = jnp.where(in_front, problem.weight, 0.0)
-    cost = 0.5 * jnp.sum(usable * rho, axis=-1)
     if not with_normal:
-        return cost, in_front, jnp.sum(usable * squared, axis=-1)
+        return 0.5 * jnp.sum(usable * rho, axis=-1), in_front, jnp.sum(usable * squared, axis=-1)
     # d (u, v) / d (x_d, y_d) = [[fx, s], [0, fy]]; d (x_d, y_d) / d (x, y) = J_dist;
     # d (x, y) / d p_cam = [[1/z, 0, -x/z], [0, 1/z, -y/z]].
     if problem.distortion is not None:
@@ -182,22 +181,36 @@ def _evaluate(problem: _Problem, R: jax.Array, t: jax.Array, options: _Options, 
         bz = -(c0 * x + c1 * y) * inv_z
         rows.append((bx, by, bz, qy * bz - qz * by, qz * bx - qx * bz, qx * by - qy * bx))
     w = usable * weight
-    # Each of the 27 entries of H' and g' is one reduction over the points, into which XLA
-    # fuses the row computation. Measured on XLA CPU (float32, 1000 problems x 100 points):
-    # 3.7 ms, against 12.8 ms for one batched dot J'^T W J' and 8.5 ms when the rows are
-    # materialised first (optimization_barrier).
-    w = usable * weight
+    # The cost and the 27 distinct entries of H' and g' in one variadic reduction over the
+    # points, into which XLA fuses the row computation: one pass, one kernel. Measured on XLA
+    # CPU (float32, 200 points): 9.5 us per evaluation for one problem and 1.9 ms for 1000,
+    # against 15 us and 2.8 ms for 28 separate sums (each a kernel of its own, recomputing the
+    # rows), and 12.8 ms (1000 x 100) for one batched dot J'^T W J'.
+    pairs = [(i, j) for i in range(6) for j in range(i, 6)]
+    sums = _sum_points(
+        [usable * rho]
+        + [w * (rows[0][i] * rows[0][j] + rows[1][i] * rows[1][j]) for i, j in pairs]
+        + [w * (rows[0][i] * ru + rows[1][i] * rv) for i in range(6)]
+    )
+    cost = 0.5 * sums[0]
     H = [[None] * 6 for _ in range(6)]
-    for i in range(6):
-        for j in range(i, 6):
-            H[i][j] = jnp.sum(w * (rows[0][i] * rows[0][j] + rows[1][i] * rows[1][j]), axis=-1)
-            H[j][i] = H[i][j]
-    g = [jnp.sum(w * (rows[0][i] * ru + rows[1][i] * rv), axis=-1) for i in range(6)]
+    for (i, j), h in zip(pairs, sums[1 : 1 + len(pairs)], strict=True):
+        H[i][j] = H[j][i] = h
+    g = list(sums[1 + len(pairs) :])
     H = jnp.stack([jnp.stack(h, axis=-1) for h in H], axis=-2)
     g = jnp.stack(g, axis=-1)
     # Rotate back: J = J' D with D = diag(R, R), so H = D^T H' D and g = D^T g'.
     D = jnp.zeros_like(H).at[:, :3, :3].set(R).at[:, 3:, 3:].set(R)
     return cost, in_front, matmul(matmul(transpose(D), H), D), matvec(transpose(D), g)
+
+
+def _sum_points(terms: list[jax.Array]) -> tuple[jax.Array, ...]:
+    """Sums of (B, N) arrays over their last axis, as one variadic reduction (not
+    differentiable: used only where no derivative is taken)."""
+    zeros = tuple(jnp.zeros((), t.dtype) for t in terms)
+    return jax.lax.reduce(
+        tuple(terms), zeros, lambda a, b: tuple(x + y for x, y in zip(a, b, strict=True)), (1,)
+    )
 
 
 def _cholesky_solve(A: jax.Array, b: jax.Array) -> tuple[jax.Array, jax.Array]:
@@ -220,13 +233,15 @@ def _collinear(problem: _Problem) -> jax.Array:
     covariance, `I2 = sum of its principal 2x2 minors >= l1 l2` and `tr(C)^2 >= l1^2`, so
     `I2 <= 1e-6 tr(C)^2` holds when the second principal spread is below 1/1000 of the first.
     """
-    w = problem.weight
-    count = jnp.maximum(jnp.sum(w, axis=-1, keepdims=True), 1)
-    centred = [
-        c - jnp.sum(w * c, axis=-1, keepdims=True) / count
-        for c in (problem.X, problem.Y, problem.Z)
-    ]
-    C = [[jnp.sum(w * a * b, axis=-1) for b in centred] for a in centred]
+    # A boolean: no derivative, so the sums can be variadic reductions (two passes, centred,
+    # for accuracy far from the origin).
+    w, X, Y, Z = jax.lax.stop_gradient((problem.weight, problem.X, problem.Y, problem.Z))
+    count, *first = _sum_points([w, w * X, w * Y, w * Z])
+    count = jnp.maximum(count, 1)
+    centred = [c - (m / count)[:, None] for c, m in zip((X, Y, Z), first, strict=True)]
+    pairs = [(0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2)]
+    C00, C01, C02, C11, C12, C22 = _sum_points([w * centred[i] * centred[j] for i, j in pairs])
+    C = [[C00, C01, C02], [C01, C11, C12], [C02, C12, C22]]
     trace = C[0][0] + C[1][1] + C[2][2]
     minors = (
         C[0][0] * C[1][1]
@@ -313,11 +328,15 @@ def _solve(problem: _Problem, R0: jax.Array, t0: jax.Array, options: _Options):
         t_try = matvec(R, T_step[:, :3, 3]) + t
 
         iteration = state.iteration + 1
-        # The step criterion applies to the step just evaluated: if it was accepted, the pose
-        # has the quadratic accuracy of the step after it; if it was rejected, no step of
-        # that size decreases the cost, so the minimum is closer than that.
-        t_norm = jnp.sqrt(jnp.sum(t * t, axis=-1))
-        small_step = state.step_try <= options.step_tolerance * (1 + t_norm)
+        # The step criterion applies to the step just evaluated and to the one just proposed.
+        # A rejected step that small means no step of that size decreases the cost, so the
+        # minimum is closer than that. A proposed step that small is not evaluated: near the
+        # minimum Gauss-Newton converges quadratically, so the best pose is already within
+        # that step of it. This saves one of the typically 4-5 passes over the points.
+        step_try = jnp.sqrt(jnp.sum(delta * delta, axis=-1))
+        tolerance = options.step_tolerance * (1 + jnp.sqrt(jnp.sum(t * t, axis=-1)))
+        small_proposed = solved & (step_try <= tolerance)
+        small_step = (state.step_try <= tolerance) | small_proposed
         small_gradient = jnp.max(jnp.abs(g), axis=-1) <= options.gradient_tolerance * (1 + cost)
         # A damping this large means no step decreases the cost any more: a minimum.
         stuck = (damping > 1 / eps(dtype)) | ~solved
@@ -338,7 +357,10 @@ def _solve(problem: _Problem, R0: jax.Array, t0: jax.Array, options: _Options):
             ],
             jnp.int32(0),
         )
-        step_try = jnp.sqrt(jnp.sum(delta * delta, axis=-1))
+        # A step too small to be worth evaluating is still taken: it can change the cost only
+        # by about eps, and it makes the pose as accurate as the iteration after it would.
+        blind = small_proposed & (status == Status.CONVERGED_STEP)
+        R, t = pick(R_try, R, blind), pick(t_try, t, blind)
         history = jnp.where(
             jnp.arange(options.max_iterations, dtype=state.iteration.dtype)[None, :]
             == state.iteration[:, None],
