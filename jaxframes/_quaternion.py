@@ -202,31 +202,30 @@ def from_matrix(R: ArrayLike) -> jax.Array:
     check_trailing_shape(R, "R", (3, 3))
     r = [[R[..., i, j] for j in range(3)] for i in range(3)]
     tr = r[0][0] + r[1][1] + r[2][2]
-    # Candidate k is 4 * q_k * q scaled, for q_k the w, x, y, z component respectively.
-    candidates = jnp.stack(
-        [
-            jnp.stack([1 + tr, r[2][1] - r[1][2], r[0][2] - r[2][0], r[1][0] - r[0][1]], -1),
-            jnp.stack(
-                [r[2][1] - r[1][2], 1 + 2 * r[0][0] - tr, r[0][1] + r[1][0], r[0][2] + r[2][0]],
-                -1,
-            ),
-            jnp.stack(
-                [r[0][2] - r[2][0], r[0][1] + r[1][0], 1 + 2 * r[1][1] - tr, r[1][2] + r[2][1]],
-                -1,
-            ),
-            jnp.stack(
-                [r[1][0] - r[0][1], r[0][2] + r[2][0], r[1][2] + r[2][1], 1 + 2 * r[2][2] - tr],
-                -1,
-            ),
-        ],
-        axis=-2,
-    )
-    diagonal = jnp.stack(
-        [1 + tr, 1 + 2 * r[0][0] - tr, 1 + 2 * r[1][1] - tr, 1 + 2 * r[2][2] - tr], -1
-    )
-    best = jnp.argmax(diagonal, axis=-1)
-    chosen = jnp.take_along_axis(candidates, best[..., None, None], axis=-2)[..., 0, :]
-    pivot = jnp.take_along_axis(diagonal, best[..., None], axis=-1)
+    # Candidate k is 4 q_k q, for q_k the w, x, y, z component, with pivot 4 q_k^2.
+    candidates = [
+        ([1 + tr, r[2][1] - r[1][2], r[0][2] - r[2][0], r[1][0] - r[0][1]], 1 + tr),
+        (
+            [r[2][1] - r[1][2], 1 + 2 * r[0][0] - tr, r[0][1] + r[1][0], r[0][2] + r[2][0]],
+            1 + 2 * r[0][0] - tr,
+        ),
+        (
+            [r[0][2] - r[2][0], r[0][1] + r[1][0], 1 + 2 * r[1][1] - tr, r[1][2] + r[2][1]],
+            1 + 2 * r[1][1] - tr,
+        ),
+        (
+            [r[1][0] - r[0][1], r[0][2] + r[2][0], r[1][2] + r[2][1], 1 + 2 * r[2][2] - tr],
+            1 + 2 * r[2][2] - tr,
+        ),
+    ]
+    # The largest pivot (the first on ties), chosen element-wise with selects: XLA fuses them
+    # into one pass, where an argmax and a gather take several.
+    chosen, pivot = candidates[0]
+    for components, diagonal in candidates[1:]:
+        better = diagonal > pivot
+        chosen = [jnp.where(better, c, b) for c, b in zip(components, chosen, strict=True)]
+        pivot = jnp.where(better, diagonal, pivot)
     # pivot >= 1 for any rotation matrix, so the square root and the division are safe.
-    q = chosen * (0.5 / jnp.sqrt(pivot))
-    return jnp.where(q[..., :1] < 0, -q, q)
+    scale = 0.5 / jnp.sqrt(pivot)
+    sign = jnp.where(chosen[0] < 0, -scale, scale)  # canonical: w >= 0
+    return jnp.stack([c * sign for c in chosen], axis=-1)
