@@ -25,12 +25,14 @@ from ._frames import relative as relative
 from ._frames import rotation as rotation
 from ._frames import to_local as to_local
 from ._frames import translation as translation
+from ._graph import FrameGraph as FrameGraph
 from ._homogeneous import from_homogeneous as from_homogeneous
 from ._homogeneous import to_homogeneous as to_homogeneous
 
 __version__ = "0.1.0"
 
 __all__ = [
+    "FrameGraph",
     "apply",
     "apply_direction",
     "camera",
