@@ -5,6 +5,7 @@ See `jaxframes.so3`, `jaxframes.se3` and `jaxframes.quaternion` for the rotation
 """
 
 from . import camera as camera
+from . import convert as convert
 from . import optim as optim
 from . import pose as pose
 from . import quaternion as quaternion
@@ -38,6 +39,7 @@ __all__ = [
     "camera",
     "checked",
     "compose",
+    "convert",
     "frame",
     "from_homogeneous",
     "from_rotation_translation",

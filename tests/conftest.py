@@ -10,3 +10,16 @@ import jax
 jax.config.update("jax_enable_x64", True)
 jax.config.update("jax_numpy_rank_promotion", "raise")
 jax.config.update("jax_numpy_dtype_promotion", "strict")
+
+
+def pytest_report_header(config):
+    """The versions of the reference libraries the tests compare against."""
+    from importlib.metadata import PackageNotFoundError, version
+
+    found = []
+    for name in ("jax", "numpy", "scipy", "mpmath", "opencv-python-headless", "jaxlie"):
+        try:
+            found.append(f"{name} {version(name)}")
+        except PackageNotFoundError:
+            found.append(f"{name} (not installed: its comparisons are skipped)")
+    return "references: " + ", ".join(found)

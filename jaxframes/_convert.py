@@ -1,0 +1,202 @@
+"""Explicit conversions to and from the pose conventions of other libraries and formats.
+
+Each name says the direction and the convention. jaxframes' own convention: `T_a_b` maps
+column vectors in frame `b` to frame `a`; cameras are OpenCV cameras (x right, y down, z
+forward); quaternions are wxyz. Optional peers (SciPy, jaxlie) are imported only by the
+functions that build or read their objects; none is a runtime dependency.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax.typing import ArrayLike
+
+from . import _quaternion, _so3
+from ._camera import opencv_to_opengl, opengl_to_opencv
+from ._frames import _assemble, _frame_arg
+from ._validation import align_batch, as_float_arrays, check_trailing_shape
+
+__all__ = [
+    "from_opencv_rvec_tvec",
+    "to_opencv_rvec_tvec",
+    "from_colmap_qvec_tvec",
+    "to_colmap_qvec_tvec",
+    "from_nerf_transform_matrix",
+    "to_nerf_transform_matrix",
+    "from_pytorch3d_R_T",
+    "to_pytorch3d_R_T",
+    "from_jaxlie_wxyz_xyz",
+    "to_jaxlie_wxyz_xyz",
+    "from_scipy_rotation",
+    "to_scipy_rotation",
+]
+
+
+def _vector_arg(x: ArrayLike, name: str) -> jax.Array:
+    """A (..., 3) vector, also accepted as OpenCV's (..., 3, 1) column."""
+    (x,) = as_float_arrays(**{name: x})
+    if x.ndim >= 2 and x.shape[-2:] == (3, 1):
+        x = x[..., 0]
+    check_trailing_shape(x, name, (3,))
+    return x
+
+
+def from_opencv_rvec_tvec(rvec: ArrayLike, tvec: ArrayLike) -> jax.Array:
+    """`T_cam_world` from OpenCV's `rvec, tvec` (`solvePnP`, `projectPoints`, `Rodrigues`).
+
+    OpenCV's pose maps world points into the camera: `p_cam = Rodrigues(rvec) p_world + tvec`.
+
+    Args:
+      rvec: (..., 3) or (..., 3, 1) rotation vectors (axis times angle, radians).
+      tvec: (..., 3) or (..., 3, 1) translations.
+
+    Returns:
+      (..., 4, 4) world-to-camera frames.
+    """
+    rvec, tvec = _vector_arg(rvec, "rvec"), _vector_arg(tvec, "tvec")
+    rvec, tvec = align_batch((rvec, 1, "rvec"), (tvec, 1, "tvec"))
+    R = _so3.exp(rvec)
+    shape = jnp.broadcast_shapes(R.shape[:-2], tvec.shape[:-1])
+    return _assemble(jnp.broadcast_to(R, shape + (3, 3)), jnp.broadcast_to(tvec, shape + (3,)))
+
+
+def to_opencv_rvec_tvec(T_cam_world: ArrayLike) -> tuple[jax.Array, jax.Array]:
+    """OpenCV's `(rvec, tvec)`, each (..., 3), of world-to-camera frames (inverse of
+    `from_opencv_rvec_tvec`; angles in `[0, pi]`). Use `rvec[..., None]` for OpenCV's (3, 1)."""
+    T = _frame_arg(T_cam_world, "T_cam_world")
+    return _so3.log(T[..., :3, :3]), T[..., :3, 3]
+
+
+def from_colmap_qvec_tvec(qvec: ArrayLike, tvec: ArrayLike) -> jax.Array:
+    """`T_cam_world` from a COLMAP image pose (`images.txt`: `QW QX QY QZ TX TY TZ`).
+
+    COLMAP stores the world-to-camera rotation as a wxyz quaternion and `tvec` so that
+    `p_cam = R(qvec) p_world + tvec`; its cameras are OpenCV cameras. The quaternion is
+    normalised (COLMAP writes 17 significant digits, so it is unit to about 1e-16).
+
+    Args:
+      qvec: (..., 4) quaternions, wxyz.
+      tvec: (..., 3) translations.
+
+    Returns:
+      (..., 4, 4) world-to-camera frames.
+    """
+    qvec, tvec = as_float_arrays(qvec=qvec, tvec=tvec)
+    check_trailing_shape(qvec, "qvec", (4,))
+    check_trailing_shape(tvec, "tvec", (3,))
+    qvec, tvec = align_batch((qvec, 1, "qvec"), (tvec, 1, "tvec"))
+    R = _quaternion.to_matrix(_quaternion.normalize(qvec))
+    shape = jnp.broadcast_shapes(R.shape[:-2], tvec.shape[:-1])
+    return _assemble(jnp.broadcast_to(R, shape + (3, 3)), jnp.broadcast_to(tvec, shape + (3,)))
+
+
+def to_colmap_qvec_tvec(T_cam_world: ArrayLike) -> tuple[jax.Array, jax.Array]:
+    """COLMAP's `(qvec, tvec)` (wxyz with `w >= 0`, and (..., 3)) of world-to-camera frames."""
+    T = _frame_arg(T_cam_world, "T_cam_world")
+    return _quaternion.from_matrix(T[..., :3, :3]), T[..., :3, 3]
+
+
+def from_nerf_transform_matrix(transform_matrix: ArrayLike) -> jax.Array:
+    """`T_world_cam` (OpenCV camera) from a NeRF / Blender `transform_matrix`.
+
+    `transforms.json` stores camera-to-world matrices of OpenGL cameras (x right, y up, looking
+    down -z); this flips the camera's y and z axes (`opengl_to_opencv`).
+
+    Args:
+      transform_matrix: (..., 4, 4) camera-to-world matrices, OpenGL camera axes.
+
+    Returns:
+      (..., 4, 4) camera-to-world frames of OpenCV cameras.
+    """
+    return opengl_to_opencv(_frame_arg(transform_matrix, "transform_matrix"))
+
+
+def to_nerf_transform_matrix(T_world_cam: ArrayLike) -> jax.Array:
+    """NeRF / Blender `transform_matrix` (camera-to-world, OpenGL camera) of OpenCV cameras."""
+    return opencv_to_opengl(_frame_arg(T_world_cam, "T_world_cam"))
+
+
+# PyTorch3D's camera: +X left, +Y up, +Z forward; OpenCV's: x right, y down, z forward.
+_FLIP_XY = (-1.0, -1.0, 1.0)
+
+
+def from_pytorch3d_R_T(R: ArrayLike, T: ArrayLike) -> jax.Array:
+    """`T_cam_world` (OpenCV camera) from PyTorch3D's camera `R, T`.
+
+    PyTorch3D uses row vectors, `X_cam = X_world @ R + T`, and a camera with +X left and +Y up
+    (PyTorch3D's "cameras" documentation). In column vectors that is `R^T p + T` in the
+    PyTorch3D camera; flipping x and y gives the OpenCV camera:
+    `T_cam_world = diag(-1, -1, 1, 1) [[R^T, T], [0, 1]]`.
+
+    Args:
+      R: (..., 3, 3) PyTorch3D rotations (row-vector convention).
+      T: (..., 3) PyTorch3D translations.
+
+    Returns:
+      (..., 4, 4) world-to-camera frames of OpenCV cameras.
+    """
+    R, T = as_float_arrays(R=R, T=T)
+    check_trailing_shape(R, "R", (3, 3))
+    check_trailing_shape(T, "T", (3,))
+    R, T = align_batch((R, 2, "R"), (T, 1, "T"))
+    flip = jnp.asarray(_FLIP_XY, dtype=R.dtype)
+    M = jnp.swapaxes(R, -1, -2) * flip[:, None].reshape((1,) * (R.ndim - 2) + (3, 1))
+    t = T * flip.reshape((1,) * (T.ndim - 1) + (3,))
+    shape = jnp.broadcast_shapes(M.shape[:-2], t.shape[:-1])
+    return _assemble(jnp.broadcast_to(M, shape + (3, 3)), jnp.broadcast_to(t, shape + (3,)))
+
+
+def to_pytorch3d_R_T(T_cam_world: ArrayLike) -> tuple[jax.Array, jax.Array]:
+    """PyTorch3D's `(R, T)` of world-to-camera frames of OpenCV cameras (inverse of
+    `from_pytorch3d_R_T`)."""
+    M = _frame_arg(T_cam_world, "T_cam_world")
+    flip = jnp.asarray(_FLIP_XY, dtype=M.dtype)
+    batch = (1,) * (M.ndim - 2)
+    R_cv, t_cv = M[..., :3, :3], M[..., :3, 3]
+    R = jnp.swapaxes(R_cv * flip.reshape(batch + (3, 1)), -1, -2)
+    return R, t_cv * flip.reshape(batch + (3,))
+
+
+def from_jaxlie_wxyz_xyz(se3: Any) -> jax.Array:
+    """A frame from a `jaxlie.SE3` or its `wxyz_xyz` parameters (quaternion wxyz, then the
+    translation), (..., 7). jaxlie is not imported: any object with `wxyz_xyz` works."""
+    params = getattr(se3, "wxyz_xyz", se3)
+    (params,) = as_float_arrays(wxyz_xyz=params)
+    check_trailing_shape(params, "wxyz_xyz", (7,))
+    R = _quaternion.to_matrix(_quaternion.normalize(params[..., :4]))
+    return _assemble(R, params[..., 4:])
+
+
+def to_jaxlie_wxyz_xyz(T: ArrayLike) -> jax.Array:
+    """`jaxlie.SE3` parameters `wxyz_xyz`, (..., 7), of rigid frames (`w >= 0`): pass them to
+    `jaxlie.SE3(wxyz_xyz=...)`."""
+    T = _frame_arg(T)
+    return jnp.concatenate([_quaternion.from_matrix(T[..., :3, :3]), T[..., :3, 3]], axis=-1)
+
+
+def from_scipy_rotation(rotation: Any, dtype: Any = None) -> jax.Array:
+    """Rotation matrices (..., 3, 3) of a `scipy.spatial.transform.Rotation` (single or
+    stacked), in float64 unless `dtype` is given."""
+    as_matrix = getattr(rotation, "as_matrix", None)
+    if as_matrix is None:
+        raise TypeError(
+            f"rotation must be a scipy.spatial.transform.Rotation, got {type(rotation).__name__}"
+        )
+    return jnp.asarray(as_matrix(), dtype=dtype)
+
+
+def to_scipy_rotation(R: ArrayLike) -> Any:
+    """A `scipy.spatial.transform.Rotation` of (..., 3, 3) rotation matrices (leading axes
+    flattened, as SciPy holds one stack). Needs SciPy and concrete (not traced) input."""
+    from scipy.spatial.transform import Rotation  # optional: imported on use
+
+    (R,) = as_float_arrays(R=R)
+    check_trailing_shape(R, "R", (3, 3))
+    matrices = np.asarray(R, dtype=np.float64)
+    if matrices.ndim > 3:
+        matrices = matrices.reshape(-1, 3, 3)
+    return Rotation.from_matrix(matrices)
