@@ -42,7 +42,8 @@ LOSSES = ("l2", "huber", "cauchy")
 class Status(enum.IntEnum):
     """Why `refine` stopped, per problem (`RefineResult.status`)."""
 
-    #: The step became negligible: `|delta| <= step_tolerance * (1 + |t|)`.
+    #: The step became negligible: `|delta| <= step_tolerance * (1 + |t|)` (a proposed step
+    #: that small is taken without evaluating it; a rejected one that small ends the search).
     CONVERGED_STEP = 1
     #: The relative decrease of the cost fell below `cost_tolerance`.
     CONVERGED_COST = 2

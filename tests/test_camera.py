@@ -35,7 +35,7 @@ DISTORTIONS = {
 }
 DISTORTED = tuple(k for k in DISTORTIONS if k != "none")
 
-# Pixel accuracy against OpenCV in float64 (the brief's requirement; measured ~1e-13 px).
+# Pixel accuracy against OpenCV in float64: required 1e-9 px, measured ~1e-13 px.
 PIXEL_TOL_64 = 1e-9
 # Float32: pixels are ~600 in size, where the float32 spacing is 6e-5 px; the products with K
 # and the distortion polynomial add a few roundings (measured max 1.2e-4 px, 61 us at 640 px).

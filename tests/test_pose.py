@@ -565,7 +565,7 @@ def test_refine_implicit_gradients(scene):
     fd_K, fd_P, fd_U = fd[:9].reshape(3, 3), fd[9 : 9 + 3 * n_real], fd[9 + 3 * n_real :]
     # refine's pose is converged to ~1e-12 (quadratic convergence below the step tolerance),
     # so the differences carry ~1e-12 / h = 1e-6 relative noise: 1e-5 relative to the largest
-    # entry of each gradient, as the brief asks.
+    # entry of each gradient.
     for name, grad, ref in [
         ("K", g_K, fd_K),
         ("points_world", np.asarray(g_P)[:n_real].reshape(-1), fd_P),
