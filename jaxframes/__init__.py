@@ -6,6 +6,7 @@ See `jaxframes.so3`, `jaxframes.se3` and `jaxframes.quaternion` for the rotation
 
 from . import camera as camera
 from . import convert as convert
+from . import io as io
 from . import optim as optim
 from . import pose as pose
 from . import quaternion as quaternion
@@ -45,6 +46,7 @@ __all__ = [
     "from_rotation_translation",
     "identity",
     "invert",
+    "io",
     "invert_rigid",
     "is_rigid",
     "optim",
