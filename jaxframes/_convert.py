@@ -17,7 +17,7 @@ from jax.typing import ArrayLike
 
 from . import _quaternion, _so3
 from ._camera import opencv_to_opengl, opengl_to_opencv
-from ._frames import _assemble, _frame_arg
+from ._frames import _assemble, _broadcast_matrix_vector, _frame_arg
 from ._validation import align_batch, as_float_arrays, check_trailing_shape
 
 __all__ = [
@@ -59,9 +59,7 @@ def from_opencv_rvec_tvec(rvec: ArrayLike, tvec: ArrayLike) -> jax.Array:
     """
     rvec, tvec = _vector_arg(rvec, "rvec"), _vector_arg(tvec, "tvec")
     rvec, tvec = align_batch((rvec, 1, "rvec"), (tvec, 1, "tvec"))
-    R = _so3.exp(rvec)
-    shape = jnp.broadcast_shapes(R.shape[:-2], tvec.shape[:-1])
-    return _assemble(jnp.broadcast_to(R, shape + (3, 3)), jnp.broadcast_to(tvec, shape + (3,)))
+    return _assemble(*_broadcast_matrix_vector(_so3.exp(rvec), "rvec", tvec, "tvec"))
 
 
 def to_opencv_rvec_tvec(T_cam_world: ArrayLike) -> tuple[jax.Array, jax.Array]:
@@ -90,8 +88,7 @@ def from_colmap_qvec_tvec(qvec: ArrayLike, tvec: ArrayLike) -> jax.Array:
     check_trailing_shape(tvec, "tvec", (3,))
     qvec, tvec = align_batch((qvec, 1, "qvec"), (tvec, 1, "tvec"))
     R = _quaternion.to_matrix(_quaternion.normalize(qvec))
-    shape = jnp.broadcast_shapes(R.shape[:-2], tvec.shape[:-1])
-    return _assemble(jnp.broadcast_to(R, shape + (3, 3)), jnp.broadcast_to(tvec, shape + (3,)))
+    return _assemble(*_broadcast_matrix_vector(R, "qvec", tvec, "tvec"))
 
 
 def to_colmap_qvec_tvec(T_cam_world: ArrayLike) -> tuple[jax.Array, jax.Array]:
@@ -146,8 +143,7 @@ def from_pytorch3d_R_T(R: ArrayLike, T: ArrayLike) -> jax.Array:
     flip = jnp.asarray(_FLIP_XY, dtype=R.dtype)
     M = jnp.swapaxes(R, -1, -2) * flip[:, None].reshape((1,) * (R.ndim - 2) + (3, 1))
     t = T * flip.reshape((1,) * (T.ndim - 1) + (3,))
-    shape = jnp.broadcast_shapes(M.shape[:-2], t.shape[:-1])
-    return _assemble(jnp.broadcast_to(M, shape + (3, 3)), jnp.broadcast_to(t, shape + (3,)))
+    return _assemble(*_broadcast_matrix_vector(M, "R", t, "T"))
 
 
 def to_pytorch3d_R_T(T_cam_world: ArrayLike) -> tuple[jax.Array, jax.Array]:
