@@ -19,12 +19,15 @@ from . import _quaternion, _so3
 from ._camera import opencv_to_opengl, opengl_to_opencv
 from ._frames import _assemble, _broadcast_matrix_vector, _frame_arg
 from ._validation import align_batch, as_float_arrays, check_trailing_shape
+from .io import ColmapCamera
 
 __all__ = [
     "from_opencv_rvec_tvec",
     "to_opencv_rvec_tvec",
     "from_colmap_qvec_tvec",
     "to_colmap_qvec_tvec",
+    "from_colmap_camera",
+    "to_colmap_camera",
     "from_nerf_transform_matrix",
     "to_nerf_transform_matrix",
     "from_pytorch3d_R_T",
@@ -95,6 +98,81 @@ def to_colmap_qvec_tvec(T_cam_world: ArrayLike) -> tuple[jax.Array, jax.Array]:
     """COLMAP's `(qvec, tvec)` (wxyz with `w >= 0`, and (..., 3)) of world-to-camera frames."""
     T = _frame_arg(T_cam_world, "T_cam_world")
     return _quaternion.from_matrix(T[..., :3, :3]), T[..., :3, 3]
+
+
+# COLMAP's models with OpenCV's distortion model: (focal lengths, principal point, distortion)
+# as index lists into COLMAP's parameters (COLMAP's documentation, "Camera Models").
+_COLMAP_OPENCV_MODELS = {
+    "SIMPLE_PINHOLE": ([0, 0], [1, 2], []),
+    "PINHOLE": ([0, 1], [2, 3], []),
+    "SIMPLE_RADIAL": ([0, 0], [1, 2], [3]),
+    "RADIAL": ([0, 0], [1, 2], [3, 4]),
+    "OPENCV": ([0, 1], [2, 3], [4, 5, 6, 7]),
+    "FULL_OPENCV": ([0, 1], [2, 3], list(range(4, 12))),
+}
+
+
+def from_colmap_camera(camera: ColmapCamera, dtype: Any = None) -> tuple[jax.Array, Any]:
+    """OpenCV's `K` and distortion coefficients of a COLMAP camera (`io.read_colmap_cameras`).
+
+    COLMAP puts the centre of the top-left pixel at (0.5, 0.5), OpenCV (and jaxframes) at
+    (0, 0), so the principal point moves by half a pixel: `cx = cx_colmap - 0.5`. Supported
+    are the models with OpenCV's distortion: SIMPLE_PINHOLE, PINHOLE, SIMPLE_RADIAL, RADIAL
+    (`k1[, k2]`), OPENCV (`k1, k2, p1, p2`) and FULL_OPENCV (`k1, k2, p1, p2, k3, k4, k5, k6`).
+
+    Args:
+      camera: a `jaxframes.io.ColmapCamera`.
+      dtype: the result's dtype (JAX's default float if None).
+
+    Returns:
+      `(K, distortion)`: (3, 3) intrinsics and OpenCV's (4,) or (8,) coefficients, or None for
+      the pinhole models.
+
+    Raises:
+      ValueError: for the fisheye, FOV and thin-prism models (not OpenCV's model).
+    """
+    if camera.model not in _COLMAP_OPENCV_MODELS:
+        raise ValueError(
+            f"camera {camera.camera_id}: COLMAP model {camera.model} is not OpenCV's pinhole "
+            f"model; supported: {', '.join(_COLMAP_OPENCV_MODELS)}"
+        )
+    focal, centre, coefficients = _COLMAP_OPENCV_MODELS[camera.model]
+    params = np.asarray(camera.params, dtype=np.float64)
+    (fx, fy), (cx, cy) = params[focal], params[centre] - 0.5
+    K = jnp.asarray([[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]], dtype=dtype)
+    if not coefficients:
+        return K, None
+    distortion = np.zeros(4 if len(coefficients) <= 4 else 8)
+    distortion[: len(coefficients)] = params[coefficients]
+    return K, jnp.asarray(distortion, dtype=dtype)
+
+
+def to_colmap_camera(
+    K: ArrayLike, width: int, height: int, *, distortion: ArrayLike | None = None, camera_id=1
+) -> ColmapCamera:
+    """A COLMAP camera of OpenCV intrinsics (inverse of `from_colmap_camera`).
+
+    The model is PINHOLE without distortion, OPENCV for 4 coefficients and FULL_OPENCV for 5 or
+    8 (k4 = k5 = k6 = 0 for 5). The principal point moves by +0.5 pixel (see
+    `from_colmap_camera`). Needs concrete (not traced) input.
+
+    Raises:
+      ValueError: for a non-zero skew (COLMAP's models have none) or a bad shape.
+    """
+    K = np.asarray(K, dtype=np.float64)
+    if K.shape != (3, 3):
+        raise ValueError(f"K must have shape (3, 3), got {K.shape}")
+    if K[0, 1] != 0:
+        raise ValueError(f"COLMAP cameras have no skew, K[0, 1] = {K[0, 1]}")
+    pinhole = [K[0, 0], K[1, 1], K[0, 2] + 0.5, K[1, 2] + 0.5]
+    if distortion is None:
+        return ColmapCamera(camera_id, "PINHOLE", width, height, np.asarray(pinhole))
+    d = np.asarray(distortion, dtype=np.float64)
+    if d.shape not in ((4,), (5,), (8,)):
+        raise ValueError(f"distortion must have shape (4,), (5,) or (8,), got {d.shape}")
+    model = "OPENCV" if len(d) == 4 else "FULL_OPENCV"
+    params = np.concatenate([pinhole, d, np.zeros(8 - len(d) if len(d) > 4 else 0)])
+    return ColmapCamera(camera_id, model, width, height, params)
 
 
 def from_nerf_transform_matrix(transform_matrix: ArrayLike) -> jax.Array:

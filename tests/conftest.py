@@ -17,7 +17,7 @@ def pytest_report_header(config):
     from importlib.metadata import PackageNotFoundError, version
 
     found = []
-    for name in ("jax", "numpy", "scipy", "mpmath", "opencv-python-headless", "jaxlie"):
+    for name in ("jax", "numpy", "scipy", "mpmath", "opencv-python-headless", "jaxlie", "evo"):
         try:
             found.append(f"{name} {version(name)}")
         except PackageNotFoundError:

@@ -73,6 +73,63 @@ def test_colmap_qvec_tvec(frames):
     assert_close(np.abs(qvec), np.abs(q_sp), atol=1e-12)
 
 
+@pytest.mark.parametrize(
+    ("model", "params", "distortion"),
+    [
+        ("SIMPLE_PINHOLE", [500.0, 320.5, 240.5], None),
+        ("PINHOLE", [500.0, 510.0, 320.5, 240.5], None),
+        ("SIMPLE_RADIAL", [500.0, 320.5, 240.5, -0.1], [-0.1, 0, 0, 0]),
+        ("RADIAL", [500.0, 320.5, 240.5, -0.1, 0.02], [-0.1, 0.02, 0, 0]),
+        (
+            "OPENCV",
+            [500.0, 510.0, 320.5, 240.5, -0.1, 0.02, 1e-3, -2e-3],
+            [-0.1, 0.02, 1e-3, -2e-3],
+        ),
+        (
+            "FULL_OPENCV",
+            [500.0, 510.0, 320.5, 240.5, -0.1, 0.02, 1e-3, -2e-3, 1e-3, 0.01, 2e-3, 1e-4],
+            [-0.1, 0.02, 1e-3, -2e-3, 1e-3, 0.01, 2e-3, 1e-4],
+        ),
+    ],
+)
+def test_colmap_camera_moves_the_principal_point_half_a_pixel(model, params, distortion):
+    from jaxframes.io import ColmapCamera
+
+    single_focal = model in ("SIMPLE_PINHOLE", "SIMPLE_RADIAL", "RADIAL")
+    fx, fy = (params[0], params[0]) if single_focal else (params[0], params[1])
+    cx, cy = params[1:3] if single_focal else params[2:4]
+    K, d = cv.from_colmap_camera(ColmapCamera(1, model, 640, 480, np.asarray(params)))
+    # COLMAP puts pixel centres at +0.5, so OpenCV's principal point is 0.5 smaller.
+    assert_close(K, [[fx, 0, cx - 0.5], [0, fy, cy - 0.5], [0, 0, 1]], atol=0)
+    if distortion is None:
+        assert d is None
+    else:
+        assert_close(d, distortion, atol=0)
+    # A point through OpenCV with the converted camera lands 0.5 px from COLMAP's pixel
+    # `u = f x + c` (normalised coordinates (0.15, -0.1), distorted by OpenCV's model).
+    p, coefficients = np.array([[0.3, -0.2, 2.0]]), np.asarray([] if d is None else d)
+    pixel, _ = cv2.projectPoints(p, np.zeros(3), np.zeros(3), np.asarray(K), coefficients)
+    xy_distorted, _ = cv2.projectPoints(p, np.zeros(3), np.zeros(3), np.eye(3), coefficients)
+    colmap = np.asarray([fx, fy]) * xy_distorted.reshape(2) + [cx, cy]
+    assert_close(pixel.reshape(2), colmap - 0.5, atol=1e-12)
+    K_back, d_back = cv.from_colmap_camera(cv.to_colmap_camera(K, 640, 480, distortion=d))
+    assert_close(K_back, K, atol=1e-12)
+    if d is not None:
+        assert_close(d_back[: len(d)], d, atol=0)
+
+
+def test_colmap_camera_errors():
+    from jaxframes.io import ColmapCamera
+
+    fisheye = ColmapCamera(7, "OPENCV_FISHEYE", 640, 480, np.ones(8))
+    with pytest.raises(ValueError, match=r"camera 7: COLMAP model OPENCV_FISHEYE is not"):
+        cv.from_colmap_camera(fisheye)
+    with pytest.raises(ValueError, match=r"no skew, K\[0, 1\] = 0.5"):
+        cv.to_colmap_camera([[500, 0.5, 320], [0, 500, 240], [0, 0, 1]], 640, 480)
+    with pytest.raises(ValueError, match=r"distortion must have shape \(4,\), \(5,\) or"):
+        cv.to_colmap_camera(np.eye(3), 640, 480, distortion=np.zeros(3))
+
+
 def test_nerf_transform_matrix(frames):
     T_world_cam = frames
     M = np.asarray(cv.to_nerf_transform_matrix(T_world_cam))
