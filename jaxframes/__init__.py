@@ -12,6 +12,7 @@ from . import pose as pose
 from . import quaternion as quaternion
 from . import se3 as se3
 from . import so3 as so3
+from . import trajectory as trajectory
 from ._checking import checked as checked
 from ._frames import apply as apply
 from ._frames import apply_direction as apply_direction
@@ -59,5 +60,6 @@ __all__ = [
     "so3",
     "to_homogeneous",
     "to_local",
+    "trajectory",
     "translation",
 ]
