@@ -185,11 +185,14 @@ def to_matrix(q: ArrayLike) -> jax.Array:
 def from_matrix(R: ArrayLike) -> jax.Array:
     """Canonical unit quaternions (wxyz, `w >= 0`) of rotation matrices.
 
-    Shepperd's method (Shepperd 1978, "Quaternion from rotation matrix"): of the four
-    algebraically equivalent formulas, each row uses the one whose square root argument
-    (`1 + trace`, `1 + 2 R_ii - trace`) is largest, which is at least 1, so the result is
-    accurate to machine precision over the whole of SO(3), half-turns included, and the
-    unused formulas never feed a NaN into the gradient.
+    Of the four algebraically equivalent formulas (Shepperd 1978, "Quaternion from rotation
+    matrix"), each matrix uses one whose square-root argument (`1 + trace` or
+    `1 + 2 R_ii - trace`, i.e. `4 q_k^2`) is at least 1, chosen by Day's tests on the diagonal
+    (M. Day 2015, "Converting a rotation matrix to a quaternion"): `R_zz < 0` means
+    `q_x^2 + q_y^2 >= 1/2`, and then the larger of the two is picked by `R_xx > R_yy`;
+    otherwise `q_z^2 + q_w^2 >= 1/2` and `R_xx < -R_yy` picks `z`. So the result is accurate to
+    machine precision over the whole of SO(3), half-turns included, and the unused formulas
+    never feed a NaN into the gradient.
 
     Args:
       R: (..., 3, 3) rotation matrices. Not projected onto SO(3) first: use
@@ -201,31 +204,38 @@ def from_matrix(R: ArrayLike) -> jax.Array:
     (R,) = as_float_arrays(R=R)
     check_trailing_shape(R, "R", (3, 3))
     r = [[R[..., i, j] for j in range(3)] for i in range(3)]
-    tr = r[0][0] + r[1][1] + r[2][2]
-    # Candidate k is 4 q_k q, for q_k the w, x, y, z component, with pivot 4 q_k^2.
-    candidates = [
-        ([1 + tr, r[2][1] - r[1][2], r[0][2] - r[2][0], r[1][0] - r[0][1]], 1 + tr),
-        (
-            [r[2][1] - r[1][2], 1 + 2 * r[0][0] - tr, r[0][1] + r[1][0], r[0][2] + r[2][0]],
-            1 + 2 * r[0][0] - tr,
-        ),
-        (
-            [r[0][2] - r[2][0], r[0][1] + r[1][0], 1 + 2 * r[1][1] - tr, r[1][2] + r[2][1]],
-            1 + 2 * r[1][1] - tr,
-        ),
-        (
-            [r[1][0] - r[0][1], r[0][2] + r[2][0], r[1][2] + r[2][1], 1 + 2 * r[2][2] - tr],
-            1 + 2 * r[2][2] - tr,
-        ),
+    # 4 q_k^2 for k = x, y, z, w.
+    pivots = [
+        1 + r[0][0] - r[1][1] - r[2][2],
+        1 - r[0][0] + r[1][1] - r[2][2],
+        1 - r[0][0] - r[1][1] + r[2][2],
+        1 + r[0][0] + r[1][1] + r[2][2],
     ]
-    # The largest pivot (the first on ties), chosen element-wise with selects: XLA fuses them
-    # into one pass, where an argmax and a gather take several.
-    chosen, pivot = candidates[0]
-    for components, diagonal in candidates[1:]:
-        better = diagonal > pivot
-        chosen = [jnp.where(better, c, b) for c, b in zip(components, chosen, strict=True)]
-        pivot = jnp.where(better, diagonal, pivot)
-    # pivot >= 1 for any rotation matrix, so the square root and the division are safe.
-    scale = 0.5 / jnp.sqrt(pivot)
-    sign = jnp.where(chosen[0] < 0, -scale, scale)  # canonical: w >= 0
-    return jnp.stack([c * sign for c in chosen], axis=-1)
+    # 4 q_k q (wxyz) for k = x, y, z, w.
+    candidates = [
+        [r[2][1] - r[1][2], pivots[0], r[1][0] + r[0][1], r[0][2] + r[2][0]],
+        [r[0][2] - r[2][0], r[1][0] + r[0][1], pivots[1], r[2][1] + r[1][2]],
+        [r[1][0] - r[0][1], r[0][2] + r[2][0], r[2][1] + r[1][2], pivots[2]],
+        [pivots[3], r[2][1] - r[1][2], r[0][2] - r[2][0], r[1][0] - r[0][1]],
+    ]
+    # Each candidate flipped to w >= 0 (the w one has w = 4 q_w^2 >= 0) before the choice,
+    # and the choice made on whole (..., 4) stacks: XLA CPU then evaluates one fused pass.
+    # Choosing per component, or flipping by the chosen w afterwards, re-evaluates the choice
+    # for every output component (measured: 2x slower).
+    stacks = []
+    for k, components in enumerate(candidates):
+        stack = jnp.stack(components, axis=-1)
+        if k < 3:
+            stack = stack * jnp.where(components[0] < 0, -1, 1).astype(R.dtype)[..., None]
+        stacks.append(stack)
+    z_negative, x_over_y, z_over_w = r[2][2] < 0, r[0][0] > r[1][1], r[0][0] < -r[1][1]
+
+    def choose(a, expand=lambda c: c):
+        return jnp.where(
+            expand(z_negative),
+            jnp.where(expand(x_over_y), a[0], a[1]),
+            jnp.where(expand(z_over_w), a[2], a[3]),
+        )
+
+    pivot = choose(pivots)  # >= 1 for any rotation matrix: the square root is safe
+    return choose(stacks, lambda c: c[..., None]) * (0.5 / jnp.sqrt(pivot))[..., None]
