@@ -12,6 +12,10 @@ about a random axis and translated by 5% of its distance ("base"), and 30 degree
 * a tight float64 optimum (the lower of OpenCV-tight and jaxframes-float64-tight costs), to
   report the excess RMS of each solver over the optimum.
 
+Timing is interleaved: each round runs OpenCV's loop over all problems, then each jaxframes
+batched call and its single-problem latency, so that both see the same load of this shared
+machine; the ratios are medians over the rounds, with their range.
+
     python benchmarks/bench_pose.py              # 1000 problems per set
     python benchmarks/bench_pose.py --problems 200 --quick
 
@@ -109,7 +113,9 @@ def opencv_solve(problems, method, criteria=None):
     return out, np.asarray(times)
 
 
-def jaxframes_solve(problems, dtype, repeats, **options):
+def jaxframes_solve(problems, dtype, **options):
+    """`(result, batched, args, compile_s, single, one)`: the batched result, the compiled
+    batched and single-problem functions with their arguments, and the batched compile time."""
     Kd = jnp.asarray(K, dtype)
     args = tuple(jnp.asarray(problems[k], dtype) for k in ("T_start", "points", "pixels")) + (
         jnp.asarray(problems["mask"]),
@@ -122,13 +128,30 @@ def jaxframes_solve(problems, dtype, repeats, **options):
     start = time.perf_counter()
     compiled = jax.jit(solve).lower(*args).compile()
     compile_s = time.perf_counter() - start
-    seconds = median_seconds(compiled, args, repeats)
     result = compiled(*args)
-    # Single-problem latency: one problem of the set (jitted, warm), median over calls.
     one = tuple(a[:1] for a in args)
     single = jax.jit(solve).lower(*one).compile()
-    latency = median_seconds(single, one, max(20, repeats * 5))
-    return result, seconds, compile_s, latency
+    return result, compiled, args, compile_s, single, one
+
+
+def interleaved_timings(problems, ours, rounds):
+    """Per round: OpenCV's loop over all problems, then each jaxframes batched call and its
+    single-problem latency, so that both see the same machine load; per-round ratios."""
+    ratios = {name: {"batched": [], "latency": []} for name in ours}
+    seconds = {name: {"batched": [], "latency": []} for name in ours}
+    cv_totals, cv_singles = [], []
+    for _ in range(rounds):
+        _, cv_times = opencv_solve(problems, "refine_lm")
+        cv_totals.append(cv_times.sum())
+        cv_singles.append(float(np.median(cv_times)))
+        for name, (_, batched, args, _, single, one) in ours.items():
+            batch_s = median_seconds(batched, args, 1)
+            latency_s = median_seconds(single, one, 20)
+            seconds[name]["batched"].append(batch_s)
+            seconds[name]["latency"].append(latency_s)
+            ratios[name]["batched"].append(cv_totals[-1] / batch_s)
+            ratios[name]["latency"].append(latency_s / cv_singles[-1])
+    return ratios, seconds, cv_totals, cv_singles
 
 
 def summarize(name, T, problems, optimum_rms, seconds=None):
@@ -147,50 +170,51 @@ def summarize(name, T, problems, optimum_rms, seconds=None):
     return row, rms
 
 
-def run_set(name, problems, repeats):
+def run_set(name, problems, rounds):
     print(f"\n## {name} set: {len(problems['T_true'])} problems")
     tight = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_COUNT, 200, 1e-15)
-    cv_lm, cv_lm_times = opencv_solve(problems, "refine_lm")
+    cv_lm, _ = opencv_solve(problems, "refine_lm")
     cv_tight, _ = opencv_solve(problems, "refine_lm", tight)
     cv_iter, cv_iter_times = opencv_solve(problems, "iterative")
-    ours = {}
-    for dtype in (np.float32, np.float64):
-        ours[np.dtype(dtype).name] = jaxframes_solve(problems, dtype, repeats)
+    ours = {
+        f"jaxframes refine {np.dtype(dtype).name}": jaxframes_solve(problems, dtype)
+        for dtype in (np.float32, np.float64)
+    }
     tight64, *_ = jaxframes_solve(
-        problems, np.float64, 1, step_tolerance=1e-15, cost_tolerance=1e-15, max_iterations=200
+        problems, np.float64, step_tolerance=1e-15, cost_tolerance=1e-15, max_iterations=200
     )
+    ratios, seconds, cv_totals, cv_singles = interleaved_timings(problems, ours, rounds)
     args = (problems["points"], problems["pixels"], problems["mask"])
     optimum = np.minimum(rms_of(cv_tight, *args), rms_of(np.asarray(tight64.T_cam_world), *args))
     rows = []
-    for solver, T, seconds in (
-        ("opencv solvePnPRefineLM", cv_lm, cv_lm_times.sum()),
+    for solver, T, total in (
+        ("opencv solvePnPRefineLM", cv_lm, float(np.median(cv_totals))),
         ("opencv solvePnPRefineLM tight", cv_tight, None),
         ("opencv solvePnP ITERATIVE", cv_iter, cv_iter_times.sum()),
     ):
-        rows.append(summarize(solver, T, problems, optimum, seconds)[0])
+        rows.append(summarize(solver, T, problems, optimum, total)[0])
     cv_rms = rms_of(cv_lm, *args)
-    report = {"set": name, "rows": rows}
-    for dtype_name, (result, seconds, compile_s, latency) in ours.items():
+    cv_single_us = float(np.median(cv_singles) * 1e6)
+    report = {"set": name, "rows": rows, "opencv_single_us": cv_single_us, "rounds": rounds}
+    for solver, (result, _, _, compile_s, _, _) in ours.items():
         T = np.asarray(result.T_cam_world, dtype=np.float64)
-        row, rms = summarize(f"jaxframes refine {dtype_name}", T, problems, optimum, seconds)
+        batch_s = float(np.median(seconds[solver]["batched"]))
+        row, rms = summarize(solver, T, problems, optimum, batch_s)
         row["converged_fraction"] = float(np.mean(np.asarray(result.converged)))
         row["iterations_mean"] = float(np.mean(np.asarray(result.iterations)))
         row["compile_s"] = compile_s
-        row["single_latency_us"] = latency * 1e6
+        row["single_latency_us"] = float(np.median(seconds[solver]["latency"])) * 1e6
         row["rms_minus_opencv_p95"] = float(np.percentile(rms - cv_rms, 95))
+        for kind in ("batched", "latency"):
+            values = ratios[solver][kind]
+            row[f"{kind}_ratio_median"] = float(np.median(values))
+            row[f"{kind}_ratio_range"] = [float(min(values)), float(max(values))]
         rows.append(row)
-    cv_single_us = float(np.median(cv_lm_times) * 1e6)
-    cv_per_problem_us = cv_lm_times.sum() / len(cv_lm_times) * 1e6
-    report["opencv_single_us"] = cv_single_us
-    for row in rows:
-        if row["solver"].startswith("jaxframes"):
-            row["batched_speedup_vs_opencv"] = cv_per_problem_us / row["us_per_problem"]
-            row["latency_ratio_vs_opencv"] = row["single_latency_us"] / cv_single_us
-    print_rows(rows, cv_single_us)
+    print_rows(rows, cv_single_us, rounds)
     return report
 
 
-def print_rows(rows, cv_single_us):
+def print_rows(rows, cv_single_us, rounds):
     print(
         "| solver | rot err deg (median) | trans err (median) | RMS px (median) | "
         "excess RMS p95 | us/problem | converged | compile s | latency us |"
@@ -207,11 +231,13 @@ def print_rows(rows, cv_single_us):
         )
     print(f"\nOpenCV solvePnPRefineLM single-problem latency (median): {cv_single_us:.0f} us")
     for r in rows:
-        if "batched_speedup_vs_opencv" in r:
+        if "batched_ratio_median" in r:
+            (b0, b1), (l0, l1) = r["batched_ratio_range"], r["latency_ratio_range"]
             print(
-                f"{r['solver']}: batched {r['batched_speedup_vs_opencv']:.1f}x faster per "
-                f"problem than the OpenCV loop; single-problem latency "
-                f"{r['latency_ratio_vs_opencv']:.2f}x OpenCV's; compile {r['compile_s']:.2f} s; "
+                f"{r['solver']}: batched {r['batched_ratio_median']:.1f}x faster per problem "
+                f"than the OpenCV loop ({b0:.1f}-{b1:.1f}x over {rounds} interleaved rounds); "
+                f"single-problem latency {r['latency_ratio_median']:.2f}x OpenCV's "
+                f"({l0:.2f}-{l1:.2f}x); compile {r['compile_s']:.2f} s; "
                 f"RMS - OpenCV RMS p95 {r['rms_minus_opencv_p95']:.1e} px"
             )
 
@@ -219,14 +245,14 @@ def print_rows(rows, cv_single_us):
 def main():
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--problems", type=int, default=1000)
-    parser.add_argument("--quick", action="store_true", help="fewer timing repeats")
+    parser.add_argument("--quick", action="store_true", help="3 timing rounds instead of 7")
     parser.add_argument("--out", type=Path, default=Path(__file__).parent / "results")
     args = parser.parse_args()
-    repeats = 3 if args.quick else 7
+    rounds = 3 if args.quick else 7
     rng = np.random.default_rng(0)
     reports = [
-        run_set("base (5 deg, 5%)", make_problems(rng, args.problems, 5.0, 0.05), repeats),
-        run_set("hard (30 deg, 30%)", make_problems(rng, args.problems, 30.0, 0.30), repeats),
+        run_set("base (5 deg, 5%)", make_problems(rng, args.problems, 5.0, 0.05), rounds),
+        run_set("hard (30 deg, 30%)", make_problems(rng, args.problems, 30.0, 0.30), rounds),
     ]
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / "pose.json").write_text(json.dumps(reports, indent=1))
