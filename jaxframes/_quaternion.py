@@ -203,39 +203,46 @@ def from_matrix(R: ArrayLike) -> jax.Array:
     """
     (R,) = as_float_arrays(R=R)
     check_trailing_shape(R, "R", (3, 3))
+    choose, pivots, candidates, signs = _shepperd_cases(R)
+    # The choice made on whole (..., 4) stacks, each flipped to w >= 0 first: XLA CPU then
+    # evaluates one fused pass. Choosing per component, or flipping by the chosen w afterwards,
+    # re-evaluates the choice for every output component (measured: 2x slower).
+    stacks = [jnp.stack(c, axis=-1) * s[..., None] for c, s in zip(candidates, signs, strict=True)]
+    pivot = choose(pivots)  # >= 1 for any rotation matrix: the square root is safe
+    return choose(stacks, lambda c: c[..., None]) * (0.5 / jnp.sqrt(pivot))[..., None]
+
+
+def _shepperd_cases(R: jax.Array):
+    """Shepperd's four quaternion formulas and Day's choice among them (see `from_matrix`).
+
+    Returns `(choose, pivots, candidates, signs)`: `candidates[k]` are the components (wxyz)
+    of `4 q_k q` for k = x, y, z, w, `pivots[k] = 4 q_k^2`, `signs[k]` (+-1) flips candidate k to
+    `w >= 0`, and `choose(values, expand)` picks the chosen case's entry of a list of four
+    arrays element-wise (`expand` adapts the (...) tests to the arrays' shape).
+    """
     r = [[R[..., i, j] for j in range(3)] for i in range(3)]
-    # 4 q_k^2 for k = x, y, z, w.
     pivots = [
         1 + r[0][0] - r[1][1] - r[2][2],
         1 - r[0][0] + r[1][1] - r[2][2],
         1 - r[0][0] - r[1][1] + r[2][2],
         1 + r[0][0] + r[1][1] + r[2][2],
     ]
-    # 4 q_k q (wxyz) for k = x, y, z, w.
     candidates = [
         [r[2][1] - r[1][2], pivots[0], r[1][0] + r[0][1], r[0][2] + r[2][0]],
         [r[0][2] - r[2][0], r[1][0] + r[0][1], pivots[1], r[2][1] + r[1][2]],
         [r[1][0] - r[0][1], r[0][2] + r[2][0], r[2][1] + r[1][2], pivots[2]],
         [pivots[3], r[2][1] - r[1][2], r[0][2] - r[2][0], r[1][0] - r[0][1]],
     ]
-    # Each candidate flipped to w >= 0 (the w one has w = 4 q_w^2 >= 0) before the choice,
-    # and the choice made on whole (..., 4) stacks: XLA CPU then evaluates one fused pass.
-    # Choosing per component, or flipping by the chosen w afterwards, re-evaluates the choice
-    # for every output component (measured: 2x slower).
-    stacks = []
-    for k, components in enumerate(candidates):
-        stack = jnp.stack(components, axis=-1)
-        if k < 3:
-            stack = stack * jnp.where(components[0] < 0, -1, 1).astype(R.dtype)[..., None]
-        stacks.append(stack)
+    # The w case has w = 4 q_w^2 >= 0 already.
+    signs = [jnp.where(c[0] < 0, -1, 1).astype(R.dtype) for c in candidates[:3]]
+    signs.append(jnp.ones_like(pivots[3]))
     z_negative, x_over_y, z_over_w = r[2][2] < 0, r[0][0] > r[1][1], r[0][0] < -r[1][1]
 
-    def choose(a, expand=lambda c: c):
+    def choose(values, expand=lambda c: c):
         return jnp.where(
             expand(z_negative),
-            jnp.where(expand(x_over_y), a[0], a[1]),
-            jnp.where(expand(z_over_w), a[2], a[3]),
+            jnp.where(expand(x_over_y), values[0], values[1]),
+            jnp.where(expand(z_over_w), values[2], values[3]),
         )
 
-    pivot = choose(pivots)  # >= 1 for any rotation matrix: the square root is safe
-    return choose(stacks, lambda c: c[..., None]) * (0.5 / jnp.sqrt(pivot))[..., None]
+    return choose, pivots, candidates, signs

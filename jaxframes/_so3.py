@@ -184,20 +184,30 @@ def log(R: ArrayLike) -> jax.Array:
       (..., 3) rotation vectors with angle `|phi|` in [0, pi].
     """
     R = _matrix_arg(R, "R")
-    return _quaternion_to_rotvec(_quaternion.from_matrix(R))
+    choose, pivots, candidates, signs = _quaternion._shepperd_cases(R)
+    # The chosen candidate is the canonical quaternion times 4 q_k > 0, and phi depends only on
+    # the direction of (w, u): phi = 2 atan2(|u|, w) u / |u| is the same for a scaled (w, u).
+    # So no square root is needed; the output is the chosen (..., 3) stack times one (...)
+    # factor, which XLA CPU fuses into one pass (through the stacked quaternion every output
+    # component re-evaluated the choice: measured at 1e6 float32, 27-40 ns against 99-108 ns).
+    sign = choose(signs)
+    w = choose([c[0] for c in candidates]) * sign
+    n_sq = sum(choose([c[i] for c in candidates]) ** 2 for i in (1, 2, 3))
+    # |u| of the unit quaternion below the threshold: n_sq / (4 pivot) < threshold^2.
+    small = n_sq < 4 * choose(pivots) * small_angle_threshold(R.dtype) ** 2
+    factor = _rotvec_factor(w, n_sq, small)
+    stacks = [jnp.stack(c[1:], axis=-1) * s[..., None] for c, s in zip(candidates, signs)]
+    return choose(stacks, lambda c: c[..., None]) * factor[..., None]
 
 
-def _quaternion_to_rotvec(q: jax.Array) -> jax.Array:
-    """Rotation vectors of unit quaternions with `w >= 0`."""
-    w, u = q[..., :1], q[..., 1:]
-    n_sq = jnp.sum(u * u, axis=-1, keepdims=True)
-    small = n_sq < small_angle_threshold(q.dtype) ** 2
-    # Series of atan(x) / x in x^2, x = n / w (w is close to 1 here, so x is small too).
+def _rotvec_factor(w: jax.Array, n_sq: jax.Array, small: jax.Array) -> jax.Array:
+    """`2 atan2(n, w) / n` for a quaternion `(w, u)` (any positive scale) with `w > 0` where
+    `small` and `n^2 = |u|^2`, so that `phi = factor * u`; where `small`, the series of
+    `atan(x) / x` in `x^2 = n^2 / w^2` (then w is nearly the whole norm, so x is small too)."""
     x_sq = n_sq / jnp.where(small, w * w, 1.0)
     series = horner(x_sq, (1.0, -1 / 3, 1 / 5, -1 / 7)) / jnp.where(small, w, 1.0)
     n = jnp.sqrt(jnp.where(small, 1.0, n_sq))
-    closed = jnp.arctan2(n, w) / n
-    return 2 * jnp.where(small, series, closed) * u
+    return 2 * jnp.where(small, series, jnp.arctan2(n, w) / n)
 
 
 def left_jacobian(phi: ArrayLike) -> jax.Array:
