@@ -167,8 +167,6 @@ def main(argv: list[str] | None = None) -> int:
             )[0]
             T_est = np.asarray(T_est)
         if args.metric == "ape":
-            if args.relation == "point_distance":
-                raise ValueError("point_distance is an RPE relation (for APE: trans_part)")
             errors = _trajectory.absolute_pose_error(T_ref, T_est, relation=args.relation)
             title = f"APE w.r.t. {_RELATION_TITLES[args.relation]}"
             at = times
@@ -185,17 +183,17 @@ def main(argv: list[str] | None = None) -> int:
                 f"({_UNIT_NAMES[args.delta_unit]}) using {kind}"
             )
             at = times[pairs[:, 1]]
+        errors = np.asarray(errors, dtype=np.float64)
+        print(f"{title}\n{_alignment_title(args)}, {note}\n")
+        stats = _trajectory.statistics(errors)
+        for name in sorted(stats):
+            print(f"{name:>10}\t{float(stats[name]):.6f}")
+        if args.plot:
+            _plot(args.plot, T_ref, T_est, at, errors, title.splitlines()[0])
+            print(f"\nplot: {args.plot}")
     except (OSError, ValueError) as err:
         print(f"error: {err}", file=sys.stderr)
         return 1
-    errors = np.asarray(errors, dtype=np.float64)
-    print(f"{title}\n{_alignment_title(args)}, {note}\n")
-    stats = _trajectory.statistics(errors)
-    for name in sorted(stats):
-        print(f"{name:>10}\t{float(stats[name]):.6f}")
-    if args.plot:
-        _plot(args.plot, T_ref, T_est, at, errors, title.splitlines()[0])
-        print(f"\nplot: {args.plot}")
     return 0
 
 
@@ -209,17 +207,17 @@ def _plot(path: str, T_ref, T_est, at, errors, title: str) -> None:
         raise ValueError(
             '--plot needs matplotlib (pip install -e ".[examples]" installs it)'
         ) from None
-    fig, (top, bottom) = plt.subplots(1, 2, figsize=(11, 4.5))
-    top.plot(T_ref[:, 0, 3], T_ref[:, 1, 3], "--", color="0.4", label="reference")
-    top.plot(T_est[:, 0, 3], T_est[:, 1, 3], color="tab:blue", label="estimate")
-    top.set_xlabel("x (m)")
-    top.set_ylabel("y (m)")
-    top.set_aspect("equal", adjustable="datalim")
-    top.legend()
-    top.set_title("trajectories (top view)")
-    bottom.plot(at, errors, color="tab:red")
-    bottom.set_xlabel("time (s)" if np.asarray(at).dtype.kind == "f" else "pose")
-    bottom.set_title(title)
+    fig, (paths, curve) = plt.subplots(1, 2, figsize=(11, 4.5))
+    paths.plot(T_ref[:, 0, 3], T_ref[:, 1, 3], "--", color="0.4", label="reference")
+    paths.plot(T_est[:, 0, 3], T_est[:, 1, 3], color="tab:blue", label="estimate")
+    paths.set_xlabel("x (m)")
+    paths.set_ylabel("y (m)")
+    paths.set_aspect("equal", adjustable="datalim")
+    paths.legend()
+    paths.set_title("trajectories (top view)")
+    curve.plot(at, errors, color="tab:red")
+    curve.set_xlabel("time (s)" if np.asarray(at).dtype.kind == "f" else "pose")
+    curve.set_title(title)
     fig.tight_layout()
     os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
     fig.savefig(path, dpi=120)
