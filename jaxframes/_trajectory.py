@@ -258,20 +258,11 @@ def delta_pairs(
         raise ValueError(f"T must have shape (N, 4, 4), got {T.shape}")
     if delta < 0:
         raise ValueError(f"delta must be >= 0, got {delta}")
-    n = len(T)
     if delta_unit == "f":
-        if delta != int(delta) or delta < 1:
-            raise ValueError(f"a delta in frames must be a positive integer, got {delta}")
-        step = int(delta)
-        if all_pairs:
-            i = np.arange(n - step)
-            pairs = np.stack([i, i + step], axis=-1)
-        else:
-            ids = np.arange(0, n, step)
-            pairs = np.stack([ids[:-1], ids[1:]], axis=-1)
-    elif delta_unit == "m":
+        return _frame_pairs(len(T), delta, all_pairs)
+    if delta_unit == "m":
         steps = np.linalg.norm(np.diff(T[:, :3, 3], axis=0), axis=-1)
-        pairs = _pairs_by_accumulation(steps, T, delta, rel_tol, all_pairs, direct=None)
+        pairs = _pairs_by_accumulation(steps, delta, rel_tol, all_pairs, direct=None)
     else:
         bound = 180.0 if delta_unit == "d" else math.pi
         if delta > bound:
@@ -279,7 +270,24 @@ def delta_pairs(
         delta = math.radians(delta) if delta_unit == "d" else delta
         R = T[:, :3, :3]
         steps = _host_angles(R[:-1], R[1:])
-        pairs = _pairs_by_accumulation(steps, T, delta, rel_tol, all_pairs, direct=R)
+        pairs = _pairs_by_accumulation(steps, delta, rel_tol, all_pairs, direct=R)
+    return _some_pairs(pairs, delta, delta_unit, len(T))
+
+
+def _frame_pairs(n: int, delta: float, all_pairs: bool) -> np.ndarray:
+    """evo's pairs `(i, i + delta)` in frames: consecutive segments, or every start."""
+    if delta != int(delta) or delta < 1:
+        raise ValueError(f"a delta in frames must be a positive integer, got {delta}")
+    step = int(delta)
+    if all_pairs:
+        i = np.arange(n - step)
+        return _some_pairs(np.stack([i, i + step], axis=-1), delta, "f", n)
+    ids = np.arange(0, n, step)
+    return _some_pairs(np.stack([ids[:-1], ids[1:]], axis=-1), delta, "f", n)
+
+
+def _some_pairs(pairs, delta: float, delta_unit: str, n: int) -> np.ndarray:
+    """The pairs as (M, 2) int64, or a `ValueError` when there are none."""
     pairs = np.asarray(pairs, dtype=np.int64).reshape(-1, 2)
     if len(pairs) == 0:
         raise ValueError(
@@ -298,7 +306,7 @@ def _host_angles(R_a: np.ndarray, R_b: np.ndarray) -> np.ndarray:
     return np.arctan2(sin, cos)
 
 
-def _pairs_by_accumulation(steps, T, delta, rel_tol, all_pairs, direct):
+def _pairs_by_accumulation(steps, delta, rel_tol, all_pairs, direct):
     """Pairs by accumulated path length (or rotation angle) `steps` between poses."""
     tol = delta * rel_tol
     if not all_pairs:
@@ -357,9 +365,7 @@ def relative_pose_error(
     T_ref, T_est = _pair_args(T_ref, T_est)
     if pairs is None:
         if delta_unit == "f":
-            # Frame pairs depend only on N: select them on identity poses.
-            shape = (T_est.shape[-3], 4, 4)
-            pairs = delta_pairs(np.broadcast_to(np.eye(4), shape), delta, "f", all_pairs=all_pairs)
+            pairs = _frame_pairs(T_est.shape[-3], delta, all_pairs)  # depend only on N
         elif T_est.ndim != 3:
             raise ValueError(
                 f"pairs by {delta_unit!r} differ between trajectories; for a batch "

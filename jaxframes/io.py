@@ -490,7 +490,17 @@ def write_colmap_images(path: str | os.PathLike, images) -> None:
     """Writes `ColmapImage`s (a dict from `read_colmap_images` or an iterable) as `images.txt`,
     with COLMAP's header, floats in `repr` precision."""
     images = list(images.values() if isinstance(images, dict) else images)
-    observations = sum(len(image.point3D_ids) for image in images)
+    keypoints = []
+    for image in images:
+        xys = np.asarray(image.xys, dtype=np.float64).reshape(-1, 2)
+        ids = np.asarray(image.point3D_ids, dtype=np.int64).reshape(-1)
+        if len(xys) != len(ids):
+            raise ValueError(
+                f"image {image.image_id}: xys {xys.shape} and point3D_ids {ids.shape} must "
+                "have the same length"
+            )
+        keypoints.append((xys, ids))
+    observations = sum(len(ids) for _, ids in keypoints)
     mean = observations / len(images) if images else 0.0
     with open(path, "w", encoding="utf-8") as f:
         f.write(
@@ -499,15 +509,8 @@ def write_colmap_images(path: str | os.PathLike, images) -> None:
             "#   POINTS2D[] as (X, Y, POINT3D_ID)\n"
             f"# Number of images: {len(images)}, mean observations per image: {mean!r}\n"
         )
-        for image in images:
+        for image, (xys, ids) in zip(images, keypoints):
             pose = [*np.asarray(image.qvec, np.float64), *np.asarray(image.tvec, np.float64)]
             f.write(" ".join(_text(x) for x in [image.image_id, *pose, image.camera_id]))
             f.write(f" {image.name}\n")
-            xys = np.asarray(image.xys, dtype=np.float64).reshape(-1, 2)
-            ids = np.asarray(image.point3D_ids, dtype=np.int64).reshape(-1)
-            if len(xys) != len(ids):
-                raise ValueError(
-                    f"image {image.image_id}: xys {xys.shape} and point3D_ids {ids.shape} must "
-                    "have the same length"
-                )
             f.write(" ".join(f"{x!r} {y!r} {i}" for (x, y), i in zip(xys.tolist(), ids)) + "\n")
