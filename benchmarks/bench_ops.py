@@ -348,6 +348,9 @@ def main() -> None:
     parser.add_argument("--float64", action="store_true", help="also time float64")
     parser.add_argument("--only", nargs="*", help="substrings of operation names to run")
     parser.add_argument("--accuracy", action="store_true", help="se3.exp accuracy vs jaxlie")
+    parser.add_argument(
+        "--sizes", nargs="*", type=float, help="N values to run (default 1e4 ... 1e7, or 1e6)"
+    )
     parser.add_argument("--out", type=Path, default=Path(__file__).parent / "results")
     args = parser.parse_args()
 
@@ -358,6 +361,8 @@ def main() -> None:
         return
 
     sizes = [10**4, 10**5, 10**6] if args.quick else [10**4, 10**5, 10**6, 10**7]
+    if args.sizes:
+        sizes = [int(n) for n in args.sizes]
     repeats = 5 if args.quick else 11
     dtypes = [np.float32]
     if args.float64:

@@ -22,7 +22,7 @@ import numpy as np
 from jax.typing import ArrayLike, DTypeLike
 
 from . import _checking
-from ._matrix import adjugate3, det3, det3_pivoted, eye_like, matmul, matvec, transpose
+from ._matrix import det3, det3_pivoted, eye_like, matmul, matvec, transpose
 from ._numerics import eps
 from ._so3 import project
 from ._validation import align_batch, as_float_arrays, check_trailing_shape
@@ -203,16 +203,74 @@ def apply_direction(T: ArrayLike, directions: ArrayLike) -> jax.Array:
     return _apply_linear(T, directions, "directions", with_translation=False)
 
 
-def _power_of_two(x: jax.Array) -> jax.Array:
-    """`2 ** floor(log2(x))` for positive normal `x`, else 1; exact (masks the exponent bits).
+def _inverse_power_of_two(x: jax.Array) -> jax.Array:
+    """`2 ** -floor(log2(x))` for positive normal `x`, else 1; exact, from the exponent bits.
 
-    The bits of +inf are exactly the exponent field. A few operations, where `jnp.frexp` and
-    `jnp.ldexp` lower to over 100 (`invert` lowers to 216 instead of 306).
+    `x` at or above `2 ** emax` (over 1.7e38 in float32) gets the reciprocal of `2 ** (emax - 1)`,
+    whose exponent is still normal. Bit operations only: neither a division nor `jnp.frexp`,
+    which lower to many more operations and, being expensive to XLA, are not fused.
     """
+    info = jnp.finfo(x.dtype)
     int_dtype = jnp.dtype(f"int{8 * x.dtype.itemsize}")
-    mask = jax.lax.bitcast_convert_type(jnp.asarray(jnp.inf, x.dtype), int_dtype)
-    p = jax.lax.bitcast_convert_type(jax.lax.bitcast_convert_type(x, int_dtype) & mask, x.dtype)
-    return jnp.where((p == 0) | (p == jnp.inf), jnp.ones_like(p), p)
+    bias = info.maxexp - 1
+    exponent = (jax.lax.bitcast_convert_type(x, int_dtype) >> info.nmant) & (2 * bias + 1)
+    # 2^k has biased exponent k + bias; its reciprocal 2^-k has bias - k = 2 bias - exponent.
+    reciprocal = jax.lax.bitcast_convert_type(
+        (2 * bias - jnp.minimum(exponent, 2 * bias - 1)) << info.nmant, x.dtype
+    )
+    normal = (exponent > 0) & (exponent <= 2 * bias)  # not zero, subnormal, inf or NaN
+    return jnp.where(normal, reciprocal, jnp.ones_like(x))
+
+
+def _inverse_scalars(m: list[list[jax.Array]]) -> list[jax.Array]:
+    """The per-frame numbers of the inverse of 3x3 blocks given as entries `m[i][j]` (...):
+    `[1 / s_0, 1 / s_1, 1 / s_2, 1 / det(M D^-1)]`, the last NaN where the block is singular.
+
+    `D = diag(s)` divides every column by a power of two (exact) so that its largest entry is in
+    [1, 2): `M^-1 = D^-1 (M D^-1)^-1`. Nothing can then overflow or underflow (axes of length
+    1e15 in float32, or of very different lengths), and the singularity test is column-scale
+    free.
+    """
+    inv_scale = [
+        _inverse_power_of_two(
+            jax.lax.stop_gradient(
+                jnp.maximum(jnp.maximum(jnp.abs(m[0][j]), jnp.abs(m[1][j])), jnp.abs(m[2][j]))
+            )
+        )
+        for j in range(3)
+    ]
+    md = [[m[i][j] * inv_scale[j] for j in range(3)] for i in range(3)]
+    # The determinant with partial pivoting (see `det3_pivoted` for why not the triple product).
+    numerator, pivot = det3_pivoted(md)
+    adj = _adjugate_entries(md)
+    # Singular to working precision: |det| / (|adj|_F |MD|_F), within a factor 3 of 1 / cond(MD),
+    # is below 8 eps (rank 2), or |adj|_F / |MD|_F**2 is (rank 1, where adj is rounding noise).
+    # Measured on 2e5 random rank-2 and rank-1 blocks: at most 0.8 eps and 0.4 eps. Compared as
+    # squares (|MD| entries are below 2, so nothing overflows) and with det = numerator / pivot
+    # multiplied out: the only division is the reciprocal below.
+    m_sq = sum(x * x for row in md for x in row)
+    adj_sq = sum(x * x for row in adj for x in row)
+    threshold_sq = (8 * eps(m[0][0].dtype)) ** 2
+    singular = ~(
+        (numerator * numerator > threshold_sq * adj_sq * m_sq * pivot * pivot)
+        & (adj_sq > threshold_sq * m_sq * m_sq)
+    )
+    # The division never sees a zero determinant (the first where of a double where).
+    inv_det = jnp.where(singular, jnp.nan, pivot / jnp.where(singular, 1, numerator))
+    return inv_scale + [inv_det]
+
+
+def _adjugate_entries(m: list[list[jax.Array]]) -> list[list[jax.Array]]:
+    """`adj(M)[i][j]` of a 3x3 matrix given as entries: row i is the cross product of the
+    columns i + 1 and i + 2 (cyclically), so that `adj(M) M = det(M) I`."""
+    return [
+        [
+            m[(j + 1) % 3][(i + 1) % 3] * m[(j + 2) % 3][(i + 2) % 3]
+            - m[(j + 2) % 3][(i + 1) % 3] * m[(j + 1) % 3][(i + 2) % 3]
+            for j in range(3)
+        ]
+        for i in range(3)
+    ]
 
 
 def _general_inverse(T: jax.Array, where: str, name: str = "T") -> tuple[jax.Array, jax.Array]:
@@ -221,32 +279,32 @@ def _general_inverse(T: jax.Array, where: str, name: str = "T") -> tuple[jax.Arr
     Callers finish their arithmetic on it and then put NaN where `singular` (`_nan_where`):
     the double-where pattern, so that derivatives stay finite (zero for singular frames, no
     NaN leaking through `0 * NaN` into the gradients of masked losses).
+
+    Two passes: the per-frame scalars (`_inverse_scalars`) into one small (..., 4) array, then
+    every entry from the frame and that array. XLA CPU fuses each pass into one kernel; in one
+    pass it re-evaluated the determinant and the singularity test for every output entry, or
+    split the work into 11 kernels (measured 1e6 float32: 66-79 ns per frame against 115-141).
     """
-    M, t = T[..., :3, :3], T[..., :3, 3]
-    # Divide every column by a power of two (exact) so that its largest entry is in [1, 2):
-    # M^-1 = D^-1 (M D^-1)^-1. Nothing below can then overflow or underflow (axes of length
-    # 1e15 in float32, or of very different lengths), and the singularity test is column-scale
-    # free.
-    scale = _power_of_two(jax.lax.stop_gradient(jnp.max(jnp.abs(M), axis=-2)))  # (..., 3)
-    MD = M / scale[..., None, :]
-    # Cramer's rule with a pivoted determinant: see `det3_pivoted` for why not `det3`.
-    det = det3_pivoted(MD)
-    adj = adjugate3(MD)
-    # Singular to working precision: |det| / (|adj|_F |MD|_F), within a factor 3 of 1 / cond(MD),
-    # is below 8 eps (rank 2), or |adj|_F / |MD|_F**2 is (rank 1, where adj is rounding noise).
-    # Measured on 2e5 random rank-2 and rank-1 blocks: at most 0.8 eps and 0.4 eps.
-    M_norm = jnp.sqrt(jnp.sum(MD * MD, axis=(-2, -1)))
-    adj_norm = jnp.sqrt(jnp.sum(adj * adj, axis=(-2, -1)))
-    threshold = 8 * eps(T.dtype)
-    singular = ~(
-        (jnp.abs(det) > threshold * adj_norm * M_norm) & (adj_norm > threshold * M_norm**2)
-    )
-    det_M = det * scale[..., 0] * scale[..., 1] * scale[..., 2]
-    _checking.invertible(singular, det_M, where, name)
-    # The division never sees a zero determinant (the first where of a double where).
-    safe_det = jnp.where(singular, 1, det)[..., None, None]
-    M_inv = adj / (safe_det * scale[..., :, None])
-    return _assemble(M_inv, -matvec(M_inv, t)), singular
+    m = [[T[..., i, j] for j in range(3)] for i in range(3)]
+    t = [T[..., i, 3] for i in range(3)]
+    scalars = jax.lax.optimization_barrier(jnp.stack(_inverse_scalars(m), axis=-1))
+    # Each scalar sliced out once: XLA CPU fused a second slice of the same entry into a
+    # kernel of its own that recomputed it (4 kernels instead of 2, 1.2x the time).
+    *inv_scale, inv_det = (scalars[..., k] for k in range(4))
+    singular = jnp.isnan(inv_det)
+    if _checking._enabled():  # the determinant only for the message
+        numerator, pivot = det3_pivoted(m)
+        _checking.invertible(singular, numerator / jnp.where(pivot == 0, 1, pivot), where, name)
+    inv_det = jnp.where(singular, 0, inv_det)
+    # M^-1 = D^-1 adj(M D^-1) / det(M D^-1): row i carries 1 / s_i.
+    adj = _adjugate_entries([[m[i][j] * inv_scale[j] for j in range(3)] for i in range(3)])
+    M_inv = [[adj[i][j] * (inv_det * inv_scale[i]) for j in range(3)] for i in range(3)]
+    rows = [
+        jnp.stack(M_inv[i] + [-(M_inv[i][0] * t[0] + M_inv[i][1] * t[1] + M_inv[i][2] * t[2])], -1)
+        for i in range(3)
+    ]
+    last = jnp.broadcast_to(jnp.asarray([0, 0, 0, 1], T.dtype), T.shape[:-2] + (1, 4))
+    return jnp.concatenate([jnp.stack(rows, axis=-2), last], axis=-2), singular
 
 
 def _nan_where(singular: jax.Array, x: jax.Array, kind: str) -> jax.Array:

@@ -87,9 +87,13 @@ def adjugate3(a: jax.Array) -> jax.Array:
     return jnp.stack([cross(c1, c2), cross(c2, c0), cross(c0, c1)], axis=-2)
 
 
-def det3_pivoted(a: jax.Array) -> jax.Array:
-    """Determinant of `(..., 3, 3)` matrices by one step of Gaussian elimination with partial
-    pivoting, then the 2x2 determinant of the Schur complement.
+def det3_pivoted(m: list[list[jax.Array]]) -> tuple[jax.Array, jax.Array]:
+    """Determinant of 3x3 matrices given as entries `m[i][j]` (...), by one step of Gaussian
+    elimination with partial pivoting, then the 2x2 determinant of the Schur complement.
+
+    Returned as `(numerator, pivot)` with `det = numerator / pivot`, so that the caller can
+    fold the one division into its own (the Schur complement is formed times the pivot:
+    `p a_ij - a_i0 a_0j`, with the same rounding error bound as `a_ij - (a_i0 / p) a_0j` times p).
 
     Accurate to about `eps * cond(a)` relative, like LAPACK's LU (GEPP is backward stable;
     Higham, "Accuracy and Stability of Numerical Algorithms", 2nd ed., ch. 9 and 14). The triple
@@ -99,10 +103,10 @@ def det3_pivoted(a: jax.Array) -> jax.Array:
     the inverse was off by 2.6e4 `eps * cond` at cond = 1e6 in float64 (measured), with this
     determinant by 0.21, the same as a full pivoted elimination.
 
-    Pivots are chosen with `jnp.where`, without data-dependent control flow. A zero column
-    gives a zero determinant (its pivot is replaced by 1 inside the elimination, so no NaN).
+    Pivots are chosen with `jnp.where`, without data-dependent control flow. A zero first
+    column gives a zero numerator and pivot.
     """
-    r = [[a[..., i, j] for j in range(3)] for i in range(3)]
+    r = [list(row) for row in m]
     sign = jnp.ones_like(r[0][0])
     for i in (1, 2):  # bring the largest |a[i, 0]| to row 0; a row swap flips the sign
         swap = jnp.abs(r[i][0]) > jnp.abs(r[0][0])
@@ -111,8 +115,6 @@ def det3_pivoted(a: jax.Array) -> jax.Array:
             [jnp.where(swap, x, y) for x, y in zip(r[0], r[i], strict=True)],
         )
         sign = jnp.where(swap, -sign, sign)
-    pivot = r[0][0]
-    safe = jnp.where(pivot == 0, jnp.ones_like(pivot), pivot)
-    # Schur complement b = a[1:, 1:] - a[1:, :1] a[:1, 1:] / pivot.
-    b = [[r[i][j] - r[i][0] / safe * r[0][j] for j in (1, 2)] for i in (1, 2)]
-    return sign * pivot * (b[0][0] * b[1][1] - b[0][1] * b[1][0])
+    p = r[0][0]
+    b = [[p * r[i][j] - r[i][0] * r[0][j] for j in (1, 2)] for i in (1, 2)]
+    return sign * (b[0][0] * b[1][1] - b[0][1] * b[1][0]), p
