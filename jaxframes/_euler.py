@@ -24,7 +24,7 @@ import jax.numpy as jnp
 from jax.typing import ArrayLike
 
 from . import _quaternion
-from ._numerics import eps
+from ._numerics import eps, sincos
 from ._validation import as_float_arrays, check_trailing_shape
 
 __all__ = ["from_euler", "to_euler"]
@@ -119,7 +119,7 @@ def from_euler(angles: ArrayLike, seq: str) -> jax.Array:
     axes, extrinsic = _parse_seq(seq)
     (angles,) = as_float_arrays(angles=angles)
     check_trailing_shape(angles, "angles", (3,))
-    cos, sin = jnp.cos(angles), jnp.sin(angles)
+    sin, cos = sincos(angles)
     factors = [_elementary(axis, cos[..., n], sin[..., n]) for n, axis in enumerate(axes)]
     if extrinsic:
         # The first extrinsic rotation acts first, so it is the rightmost factor.

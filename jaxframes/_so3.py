@@ -19,7 +19,7 @@ from jax.typing import ArrayLike
 
 from . import _quaternion
 from ._matrix import adjugate3, cross, det3, dot, eye_like, matmul, trace, transpose
-from ._numerics import horner, safe_norm, small_angle_threshold
+from ._numerics import horner, safe_norm, sincos, small_angle_threshold
 from ._validation import align_batch, as_float_arrays, check_trailing_shape
 
 __all__ = [
@@ -98,6 +98,13 @@ def vee(Phi: ArrayLike) -> jax.Array:
     )
 
 
+def _squared_angle(phi: jax.Array) -> jax.Array:
+    """`|phi|^2` with a trailing unit axis, as element-wise sums: XLA CPU fuses them with what
+    follows, where `jnp.sum` is a reduction kernel of its own."""
+    x, y, z = phi[..., 0:1], phi[..., 1:2], phi[..., 2:3]
+    return x * x + y * y + z * z
+
+
 def _coefficients(phi: jax.Array, names: str) -> tuple[jax.Array, ...]:
     """The SO(3) coefficient functions of the angle `theta = |phi|`, with a trailing unit axis.
 
@@ -111,12 +118,12 @@ def _coefficients(phi: jax.Array, names: str) -> tuple[jax.Array, ...]:
       f: (2t - 3 sin t + t cos t)/(2t^5) = 1/120 - t^2/2520 + t^4/120960 - t^6/9979200
     e and f are the coefficients of the SE(3) Jacobian's Q block (Barfoot 2017, eq 7.86).
     """
-    theta_sq = jnp.sum(phi * phi, axis=-1, keepdims=True)
+    theta_sq = _squared_angle(phi)
     small = theta_sq < small_angle_threshold(phi.dtype) ** 2
     # Double where: the closed forms only ever see an angle of at least the threshold.
     t_sq = jnp.where(small, 1.0, theta_sq)
     t = jnp.sqrt(t_sq)
-    sin, cos, half_sin, half_cos = jnp.sin(t), jnp.cos(t), jnp.sin(0.5 * t), jnp.cos(0.5 * t)
+    (sin, cos), (half_sin, half_cos) = sincos(t), sincos(0.5 * t)
     closed = {
         "a": lambda: sin / t,
         "b": lambda: 2 * half_sin * half_sin / t_sq,  # 1 - cos t = 2 sin^2(t/2), no cancellation
@@ -165,7 +172,7 @@ def exp(phi: ArrayLike) -> jax.Array:
     """
     phi = _vector_arg(phi, "phi")
     a, b = _coefficients(phi, "ab")
-    theta_sq = jnp.sum(phi * phi, axis=-1, keepdims=True)
+    theta_sq = _squared_angle(phi)
     return _combine(phi, 1 - b * theta_sq, a, b)
 
 
@@ -253,7 +260,7 @@ def left_jacobian_inverse(phi: ArrayLike) -> jax.Array:
     """
     phi = _vector_arg(phi, "phi")
     (d,) = _coefficients(phi, "d")
-    theta_sq = jnp.sum(phi * phi, axis=-1, keepdims=True)
+    theta_sq = _squared_angle(phi)
     return _combine(phi, 1 - d * theta_sq, jnp.full_like(d, -0.5), d)
 
 
