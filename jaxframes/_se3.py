@@ -16,7 +16,7 @@ from jax.typing import ArrayLike
 
 from . import _so3
 from ._frames import _assemble, _frame_arg, compose, invert_rigid
-from ._matrix import matmul, matvec
+from ._matrix import matmul
 from ._validation import align_batch, as_float_arrays, check_trailing_shape
 
 __all__ = [
@@ -84,10 +84,8 @@ def exp(xi: ArrayLike) -> jax.Array:
     xi = _twist_arg(xi)
     v, omega = xi[..., :3], xi[..., 3:]
     a, b, c = _so3._coefficients(omega, "abc")
-    theta_sq = jnp.sum(omega * omega, axis=-1, keepdims=True)
-    R = _so3._combine(omega, 1 - b * theta_sq, a, b)
-    V = _so3._combine(omega, a, b, c)
-    return _assemble(R, matvec(V, v))
+    R = _so3._combine(omega, 1 - b * _so3._squared_angle(omega), a, b)
+    return _assemble(R, _so3._combine_apply(omega, a, b, c, v))  # V v
 
 
 def log(T: ArrayLike) -> jax.Array:
@@ -103,7 +101,9 @@ def log(T: ArrayLike) -> jax.Array:
     """
     T = _frame_arg(T)
     omega = _so3.log(T[..., :3, :3])
-    v = matvec(_so3.left_jacobian_inverse(omega), T[..., :3, 3])
+    (d,) = _so3._coefficients(omega, "d")  # Jl(omega)^-1 t, see so3.left_jacobian_inverse
+    theta_sq = _so3._squared_angle(omega)
+    v = _so3._combine_apply(omega, 1 - d * theta_sq, jnp.full_like(d, -0.5), d, T[..., :3, 3])
     return jnp.concatenate([v, omega], axis=-1)
 
 
