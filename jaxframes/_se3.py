@@ -17,6 +17,7 @@ from jax.typing import ArrayLike
 from . import _so3
 from ._frames import _assemble, _frame_arg, compose, invert_rigid
 from ._matrix import matmul
+from ._numerics import horner, small_angle_threshold
 from ._validation import align_batch, as_float_arrays, check_trailing_shape
 
 __all__ = [
@@ -100,9 +101,15 @@ def log(T: ArrayLike) -> jax.Array:
       (..., 6) twists `(v, omega)`, `|omega|` in [0, pi].
     """
     T = _frame_arg(T)
-    omega = _so3.log(T[..., :3, :3])
-    (d,) = _so3._coefficients(omega, "d")  # Jl(omega)^-1 t, see so3.left_jacobian_inverse
-    theta_sq = _so3._squared_angle(omega)
+    omega, theta_sq, half_cot = _so3._log_terms(T[..., :3, :3])
+    # Jl(omega)^-1 t (see so3.left_jacobian_inverse) with d = (1 - (t/2) cot(t/2)) / t^2 from
+    # the quaternion's own angle terms (double where: the closed form sees t >= threshold).
+    small = theta_sq < small_angle_threshold(T.dtype) ** 2
+    d = jnp.where(
+        small,
+        horner(theta_sq, _so3._SERIES["d"]),
+        (1 - half_cot) / jnp.where(small, 1.0, theta_sq),
+    )
     v = _so3._combine_apply(omega, 1 - d * theta_sq, jnp.full_like(d, -0.5), d, T[..., :3, 3])
     return jnp.concatenate([v, omega], axis=-1)
 

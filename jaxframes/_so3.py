@@ -105,6 +105,17 @@ def _squared_angle(phi: jax.Array) -> jax.Array:
     return x * x + y * y + z * z
 
 
+# The Taylor series in theta**2 of the coefficient functions of `_coefficients`.
+_SERIES = {
+    "a": (1.0, -1 / 6, 1 / 120, -1 / 5040),
+    "b": (0.5, -1 / 24, 1 / 720, -1 / 40320),
+    "c": (1 / 6, -1 / 120, 1 / 5040, -1 / 362880),
+    "d": (1 / 12, 1 / 720, 1 / 30240, 1 / 1209600),
+    "e": (1 / 24, -1 / 720, 1 / 40320, -1 / 3628800),
+    "f": (1 / 120, -1 / 2520, 1 / 120960, -1 / 9979200),
+}
+
+
 def _coefficients(phi: jax.Array, names: str) -> tuple[jax.Array, ...]:
     """The SO(3) coefficient functions of the angle `theta = |phi|`, with a trailing unit axis.
 
@@ -132,15 +143,7 @@ def _coefficients(phi: jax.Array, names: str) -> tuple[jax.Array, ...]:
         "e": lambda: (t_sq - 4 * half_sin * half_sin) / (2 * t_sq * t_sq),
         "f": lambda: (2 * t - 3 * sin + t * cos) / (2 * t_sq * t_sq * t),
     }
-    series = {
-        "a": (1.0, -1 / 6, 1 / 120, -1 / 5040),
-        "b": (0.5, -1 / 24, 1 / 720, -1 / 40320),
-        "c": (1 / 6, -1 / 120, 1 / 5040, -1 / 362880),
-        "d": (1 / 12, 1 / 720, 1 / 30240, 1 / 1209600),
-        "e": (1 / 24, -1 / 720, 1 / 40320, -1 / 3628800),
-        "f": (1 / 120, -1 / 2520, 1 / 120960, -1 / 9979200),
-    }
-    return tuple(jnp.where(small, horner(theta_sq, series[n]), closed[n]()) for n in names)
+    return tuple(jnp.where(small, horner(theta_sq, _SERIES[n]), closed[n]()) for n in names)
 
 
 def _combine(phi: jax.Array, diagonal: jax.Array, skew: jax.Array, outer: jax.Array) -> jax.Array:
@@ -200,7 +203,16 @@ def log(R: ArrayLike) -> jax.Array:
     Returns:
       (..., 3) rotation vectors with angle `|phi|` in [0, pi].
     """
-    R = _matrix_arg(R, "R")
+    return _log_terms(_matrix_arg(R, "R"))[0]
+
+
+def _log_terms(R: jax.Array) -> tuple[jax.Array, jax.Array, jax.Array]:
+    """`(phi, theta^2, (theta/2) cot(theta/2))` of rotation matrices, the last two (..., 1).
+
+    All three from the chosen quaternion candidate: with `theta/2 = atan2(n, w)` and
+    `phi = factor u`, `theta^2 = factor^2 n^2` and `(theta/2) cot(theta/2) = factor w / 2`, so
+    `se3.log` needs no further square root or trigonometric function for `Jl(phi)^-1`.
+    """
     choose, pivots, candidates, signs = _quaternion._shepperd_cases(R)
     # The chosen candidate is the canonical quaternion times 4 q_k > 0, and phi depends only on
     # the direction of (w, u): phi = 2 atan2(|u|, w) u / |u| is the same for a scaled (w, u).
@@ -214,7 +226,8 @@ def log(R: ArrayLike) -> jax.Array:
     small = n_sq < 4 * choose(pivots) * small_angle_threshold(R.dtype) ** 2
     factor = _rotvec_factor(w, n_sq, small)
     stacks = [jnp.stack(c[1:], axis=-1) * s[..., None] for c, s in zip(candidates, signs)]
-    return choose(stacks, lambda c: c[..., None]) * factor[..., None]
+    phi = choose(stacks, lambda c: c[..., None]) * factor[..., None]
+    return phi, (factor * factor * n_sq)[..., None], (0.5 * factor * w)[..., None]
 
 
 def _rotvec_factor(w: jax.Array, n_sq: jax.Array, small: jax.Array) -> jax.Array:
