@@ -178,7 +178,9 @@ def exp(phi: ArrayLike) -> jax.Array:
 
     Args:
       phi: (..., 3) rotation vectors, radians: the axis scaled by the angle. Any length; the
-        angle is taken modulo 2 pi.
+        angle is taken modulo 2 pi, exactly up to about 6000 rad in float32 and 1.6e6 rad in
+        float64, beyond which the error grows like `eps |phi|`, the rounding of `phi` itself
+        (see `_numerics.sincos`).
 
     Returns:
       (..., 3, 3) rotation matrices.
