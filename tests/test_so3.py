@@ -232,6 +232,20 @@ def test_exp_matches_scipy(kind, dtype):
 
 
 @pytest.mark.parametrize("dtype", DTYPES)
+def test_exp_of_many_turns_matches_scipy(dtype):
+    """Angles of 10 to 6000 rad (and 1e6 in float64): reduced modulo 2 pi with an error of
+    about eps * |phi|, that of computing |phi| itself."""
+    rng = _rng("many turns")
+    top = 6000.0 if dtype == np.float32 else 1e6
+    angles = np.concatenate([np.geomspace(10.0, top, 400), np.arange(1, 400) * np.pi])
+    angles = angles[angles <= top]
+    phi, phi64 = _cast(unit_vectors(rng, (len(angles),)) * angles[:, None], dtype)
+    R = np.asarray(_exp(phi), np.float64)
+    error = np.max(np.abs(R - _scipy_exp(phi64)), axis=(-2, -1))
+    np.testing.assert_array_less(error, 8 * np.finfo(dtype).eps * np.maximum(angles, 1))
+
+
+@pytest.mark.parametrize("dtype", DTYPES)
 def test_exp_matches_mpmath_at_delicate_angles(dtype):
     phi, phi64 = _cast(_sample_rotvecs("axes"), dtype)
     assert_close(_exp(phi), _mp_exp(phi64), tol(dtype))
