@@ -206,9 +206,10 @@ def apply_direction(T: ArrayLike, directions: ArrayLike) -> jax.Array:
 def _inverse_power_of_two(x: jax.Array) -> jax.Array:
     """`2 ** -floor(log2(x))` for positive normal `x`, else 1; exact, from the exponent bits.
 
-    `x` at or above `2 ** emax` (over 1.7e38 in float32) gets the reciprocal of `2 ** (emax - 1)`,
-    whose exponent is still normal. Bit operations only: neither a division nor `jnp.frexp`,
-    which lower to many more operations and, being expensive to XLA, are not fused.
+    `x >= 2 ** (emax - 1)` (1.7e38 in float32) gets `2 ** -(emax - 2)`, whose exponent is still
+    normal (its column's largest entry then lands in [2, 4) instead of [1, 2)). Bit operations
+    only: neither a division nor `jnp.frexp`, which lower to many more operations and, being
+    expensive to XLA, are not fused.
     """
     info = jnp.finfo(x.dtype)
     int_dtype = jnp.dtype(f"int{8 * x.dtype.itemsize}")
@@ -227,7 +228,8 @@ def _inverse_scalars(m: list[list[jax.Array]]) -> list[jax.Array]:
     `[1 / s_0, 1 / s_1, 1 / s_2, 1 / det(M D^-1)]`, the last NaN where the block is singular.
 
     `D = diag(s)` divides every column by a power of two (exact) so that its largest entry is in
-    [1, 2): `M^-1 = D^-1 (M D^-1)^-1`. Nothing can then overflow or underflow (axes of length
+    [1, 2) (below 4 at the top of the range): `M^-1 = D^-1 (M D^-1)^-1`. Nothing can then
+    overflow or underflow (axes of length
     1e15 in float32, or of very different lengths), and the singularity test is column-scale
     free.
     """
@@ -246,7 +248,7 @@ def _inverse_scalars(m: list[list[jax.Array]]) -> list[jax.Array]:
     # Singular to working precision: |det| / (|adj|_F |MD|_F), within a factor 3 of 1 / cond(MD),
     # is below 8 eps (rank 2), or |adj|_F / |MD|_F**2 is (rank 1, where adj is rounding noise).
     # Measured on 2e5 random rank-2 and rank-1 blocks: at most 0.8 eps and 0.4 eps. Compared as
-    # squares (|MD| entries are below 2, so nothing overflows) and with det = numerator / pivot
+    # squares (|MD| entries are below 4, so nothing overflows) and with det = numerator / pivot
     # multiplied out: the only division is the reciprocal below.
     m_sq = sum(x * x for row in md for x in row)
     adj_sq = sum(x * x for row in adj for x in row)
@@ -283,7 +285,7 @@ def _general_inverse(T: jax.Array, where: str, name: str = "T") -> tuple[jax.Arr
     Two passes: the per-frame scalars (`_inverse_scalars`) into one small (..., 4) array, then
     every entry from the frame and that array. XLA CPU fuses each pass into one kernel; in one
     pass it re-evaluated the determinant and the singularity test for every output entry, or
-    split the work into 11 kernels (measured 1e6 float32: 66-79 ns per frame against 115-141).
+    split the work into 11 kernels (measured 1e6 float32: 64-86 ns per frame against 112-141).
     """
     m = [[T[..., i, j] for j in range(3)] for i in range(3)]
     t = [T[..., i, 3] for i in range(3)]

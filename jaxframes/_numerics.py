@@ -90,9 +90,10 @@ def sincos(x: jax.Array) -> tuple[jax.Array, jax.Array]:
     multi-part subtraction (exact in `k` for `|x| < 6434` in float32 and `|x| < 1.6e6` in
     float64); then the Taylor series of sine and cosine in `r`, truncated where the next term
     is below eps / 100 at `|r| = pi/4`, and the quadrant `k mod 4`. Within that range the error
-    is about 1 ulp (tested against float64 and mpmath). Beyond it the absolute error grows like
-    `eps |x|`, which is the uncertainty of `x` itself after rounding; the result stays in
-    [-1, 1]. Differentiable: `k` is piecewise constant, so the derivative is that of the series.
+    is below 1 eps absolute and 3 ulp relative (tested against mpmath). Beyond it the error
+    grows like `eps |x|`, which is the uncertainty of `x` itself after rounding; the result
+    stays in [-1, 1]. Differentiable: `k` is piecewise constant, so the derivative is that of
+    the series.
     """
     k = jnp.round(x * (2 / math.pi))
     r = x
