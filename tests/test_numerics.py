@@ -73,10 +73,11 @@ def test_sincos_matches_mpmath_within_the_exact_range(dtype):
 @pytest.mark.parametrize("dtype", DTYPES)
 def test_sincos_beyond_the_exact_range_stays_bounded_and_close(dtype):
     # Past the exact range the error grows like eps |x|, the rounding of x itself.
-    x = np.array([1e4, -3e4, 1e5, 2.5e6, 1e7], dtype)
+    eps = np.finfo(dtype).eps
+    x = np.array([1e4, -3e4, 1e5, -3e5, 2.5e6, 1e7, 1e9], dtype)
+    x = x[4 * eps * np.abs(x) < 0.5]  # where the bound below still says something
     s, c = sincos(jnp.asarray(x))
     ref_s, ref_c = _mp_sincos(x)
-    eps = np.finfo(dtype).eps
     np.testing.assert_array_less(np.abs(np.asarray(s, np.float64) - ref_s), 4 * eps * np.abs(x))
     np.testing.assert_array_less(np.abs(np.asarray(c, np.float64) - ref_c), 4 * eps * np.abs(x))
     huge = jnp.asarray([1e30, -3e37, 1e300 if dtype == np.float64 else 3e38], dtype)
