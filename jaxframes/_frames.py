@@ -22,7 +22,7 @@ import numpy as np
 from jax.typing import ArrayLike, DTypeLike
 
 from . import _checking
-from ._matrix import det3, det3_pivoted, eye_like, matmul, matvec, transpose
+from ._matrix import adjugate3_entries, det3, det3_pivoted, eye_like, matmul, matvec, transpose
 from ._numerics import eps
 from ._so3 import project
 from ._validation import align_batch, as_float_arrays, check_trailing_shape
@@ -244,7 +244,7 @@ def _inverse_scalars(m: list[list[jax.Array]]) -> list[jax.Array]:
     md = [[m[i][j] * inv_scale[j] for j in range(3)] for i in range(3)]
     # The determinant with partial pivoting (see `det3_pivoted` for why not the triple product).
     numerator, pivot = det3_pivoted(md)
-    adj = _adjugate_entries(md)
+    adj = adjugate3_entries(md)
     # Singular to working precision: |det| / (|adj|_F |MD|_F), within a factor 3 of 1 / cond(MD),
     # is below 8 eps (rank 2), or |adj|_F / |MD|_F**2 is (rank 1, where adj is rounding noise).
     # Measured on 2e5 random rank-2 and rank-1 blocks: at most 0.8 eps and 0.4 eps. Compared as
@@ -260,19 +260,6 @@ def _inverse_scalars(m: list[list[jax.Array]]) -> list[jax.Array]:
     # The division never sees a zero determinant (the first where of a double where).
     inv_det = jnp.where(singular, jnp.nan, pivot / jnp.where(singular, 1, numerator))
     return inv_scale + [inv_det]
-
-
-def _adjugate_entries(m: list[list[jax.Array]]) -> list[list[jax.Array]]:
-    """`adj(M)[i][j]` of a 3x3 matrix given as entries: row i is the cross product of the
-    columns i + 1 and i + 2 (cyclically), so that `adj(M) M = det(M) I`."""
-    return [
-        [
-            m[(j + 1) % 3][(i + 1) % 3] * m[(j + 2) % 3][(i + 2) % 3]
-            - m[(j + 2) % 3][(i + 1) % 3] * m[(j + 1) % 3][(i + 2) % 3]
-            for j in range(3)
-        ]
-        for i in range(3)
-    ]
 
 
 def _general_inverse(T: jax.Array, where: str, name: str = "T") -> tuple[jax.Array, jax.Array]:
@@ -299,7 +286,7 @@ def _general_inverse(T: jax.Array, where: str, name: str = "T") -> tuple[jax.Arr
         _checking.invertible(singular, numerator / jnp.where(pivot == 0, 1, pivot), where, name)
     inv_det = jnp.where(singular, 0, inv_det)
     # M^-1 = D^-1 adj(M D^-1) / det(M D^-1): row i carries 1 / s_i.
-    adj = _adjugate_entries([[m[i][j] * inv_scale[j] for j in range(3)] for i in range(3)])
+    adj = adjugate3_entries([[m[i][j] * inv_scale[j] for j in range(3)] for i in range(3)])
     M_inv = [[adj[i][j] * (inv_det * inv_scale[i]) for j in range(3)] for i in range(3)]
     rows = [
         jnp.stack(M_inv[i] + [-(M_inv[i][0] * t[0] + M_inv[i][1] * t[1] + M_inv[i][2] * t[2])], -1)

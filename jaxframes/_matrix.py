@@ -18,6 +18,7 @@ __all__ = [
     "transpose",
     "det3",
     "adjugate3",
+    "adjugate3_entries",
     "det3_pivoted",
     "cross",
     "dot",
@@ -78,13 +79,23 @@ def det3(a: jax.Array) -> jax.Array:
 
 
 def adjugate3(a: jax.Array) -> jax.Array:
-    """Adjugate of `(..., 3, 3)` matrices, so that `adjugate3(a) @ a == det3(a) * I`.
+    """Adjugate of `(..., 3, 3)` matrices, so that `adjugate3(a) @ a == det3(a) * I`."""
+    m = [[a[..., i, j] for j in range(3)] for i in range(3)]
+    return jnp.stack([jnp.stack(row, axis=-1) for row in adjugate3_entries(m)], axis=-2)
 
-    The rows of the adjugate are the cross products of pairs of columns of `a`
-    (Cramer's rule written with cross products).
-    """
-    c0, c1, c2 = a[..., :, 0], a[..., :, 1], a[..., :, 2]
-    return jnp.stack([cross(c1, c2), cross(c2, c0), cross(c0, c1)], axis=-2)
+
+def adjugate3_entries(m: list[list[jax.Array]]) -> list[list[jax.Array]]:
+    """`adj(M)[i][j]` of 3x3 matrices given as entries `m[i][j]` (...): row i is the cross
+    product of the columns i + 1 and i + 2 (cyclically; Cramer's rule written with cross
+    products)."""
+    return [
+        [
+            m[(j + 1) % 3][(i + 1) % 3] * m[(j + 2) % 3][(i + 2) % 3]
+            - m[(j + 2) % 3][(i + 1) % 3] * m[(j + 1) % 3][(i + 2) % 3]
+            for j in range(3)
+        ]
+        for i in range(3)
+    ]
 
 
 def det3_pivoted(m: list[list[jax.Array]]) -> tuple[jax.Array, jax.Array]:
