@@ -6,7 +6,8 @@ about a random axis and translated by 5% of its distance ("base"), and 30 degree
 ("hard"). Solvers, all in this one process:
 
 * jaxframes: `refine` batched over all problems (float32 and float64), and single-problem
-  latency (jitted, warm);
+  latency (jitted, warm), inside a jit compiled with `jaxframes.pose.CPU_COMPILER_OPTIONS` on
+  CPU (what `refine` called directly compiles with); the latency of the direct call too;
 * OpenCV `solvePnPRefineLM` from the same start (its default criteria, and tight criteria),
   and `solvePnP(SOLVEPNP_ITERATIVE)` with `useExtrinsicGuess` from the same start;
 * a tight float64 optimum (the lower of OpenCV-tight and jaxframes-float64-tight costs), to
@@ -25,6 +26,7 @@ Results: `benchmarks/results/pose.json` and a markdown summary on stdout.
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import time
 from pathlib import Path
@@ -114,8 +116,9 @@ def opencv_solve(problems, method, criteria=None):
 
 
 def jaxframes_solve(problems, dtype, **options):
-    """`(result, batched, args, compile_s, single, one)`: the batched result, the compiled
-    batched and single-problem functions with their arguments, and the batched compile time."""
+    """`(result, batched, args, compile_s, single, one, direct)`: the batched result, the
+    compiled batched and single-problem functions with their arguments, the batched compile
+    time, and `refine` called directly (its own jit) on the same arguments."""
     Kd = jnp.asarray(K, dtype)
     args = tuple(jnp.asarray(problems[k], dtype) for k in ("T_start", "points", "pixels")) + (
         jnp.asarray(problems["mask"]),
@@ -124,33 +127,41 @@ def jaxframes_solve(problems, dtype, **options):
     def solve(T, P, uv, mask):
         return jf.pose.refine(Kd, T, P, uv, mask=mask, **options)
 
+    # Inside a jit of one's own, with the XLA options that `refine` called directly compiles
+    # with on CPU (vectorised sums over the points).
+    cpu = jax.default_backend() == "cpu"
+    jit = functools.partial(jax.jit, compiler_options=jf.pose.CPU_COMPILER_OPTIONS if cpu else None)
     jax.clear_caches()
     start = time.perf_counter()
-    compiled = jax.jit(solve).lower(*args).compile()
+    compiled = jit(solve).lower(*args).compile()
     compile_s = time.perf_counter() - start
     result = compiled(*args)
     one = tuple(a[:1] for a in args)
-    single = jax.jit(solve).lower(*one).compile()
-    return result, compiled, args, compile_s, single, one
+    single = jit(solve).lower(*one).compile()
+    return result, compiled, args, compile_s, single, one, solve
 
 
 def interleaved_timings(problems, ours, rounds):
     """Per round: OpenCV's loop over all problems, then each jaxframes batched call and its
     single-problem latency, so that both see the same machine load; per-round ratios."""
-    ratios = {name: {"batched": [], "latency": []} for name in ours}
-    seconds = {name: {"batched": [], "latency": []} for name in ours}
+    kinds = ("batched", "latency", "latency_direct")
+    ratios = {name: {kind: [] for kind in kinds} for name in ours}
+    seconds = {name: {kind: [] for kind in kinds} for name in ours}
     cv_totals, cv_singles = [], []
     for _ in range(rounds):
         _, cv_times = opencv_solve(problems, "refine_lm")
         cv_totals.append(cv_times.sum())
         cv_singles.append(float(np.median(cv_times)))
-        for name, (_, batched, args, _, single, one) in ours.items():
+        for name, (_, batched, args, _, single, one, direct) in ours.items():
             batch_s = median_seconds(batched, args, 1)
             latency_s = median_seconds(single, one, 20)
+            direct_s = median_seconds(direct, one, 20)
             seconds[name]["batched"].append(batch_s)
             seconds[name]["latency"].append(latency_s)
+            seconds[name]["latency_direct"].append(direct_s)
             ratios[name]["batched"].append(cv_totals[-1] / batch_s)
             ratios[name]["latency"].append(latency_s / cv_singles[-1])
+            ratios[name]["latency_direct"].append(direct_s / cv_singles[-1])
     return ratios, seconds, cv_totals, cv_singles
 
 
@@ -196,7 +207,7 @@ def run_set(name, problems, rounds):
     cv_rms = rms_of(cv_lm, *args)
     cv_single_us = float(np.median(cv_singles) * 1e6)
     report = {"set": name, "rows": rows, "opencv_single_us": cv_single_us, "rounds": rounds}
-    for solver, (result, _, _, compile_s, _, _) in ours.items():
+    for solver, (result, _, _, compile_s, *_) in ours.items():
         T = np.asarray(result.T_cam_world, dtype=np.float64)
         batch_s = float(np.median(seconds[solver]["batched"]))
         row, rms = summarize(solver, T, problems, optimum, batch_s)
@@ -204,8 +215,9 @@ def run_set(name, problems, rounds):
         row["iterations_mean"] = float(np.mean(np.asarray(result.iterations)))
         row["compile_s"] = compile_s
         row["single_latency_us"] = float(np.median(seconds[solver]["latency"])) * 1e6
+        row["direct_latency_us"] = float(np.median(seconds[solver]["latency_direct"])) * 1e6
         row["rms_minus_opencv_p95"] = float(np.percentile(rms - cv_rms, 95))
-        for kind in ("batched", "latency"):
+        for kind in ("batched", "latency", "latency_direct"):
             values = ratios[solver][kind]
             row[f"{kind}_ratio_median"] = float(np.median(values))
             row[f"{kind}_ratio_range"] = [float(min(values)), float(max(values))]
@@ -237,7 +249,8 @@ def print_rows(rows, cv_single_us, rounds):
                 f"{r['solver']}: batched {r['batched_ratio_median']:.1f}x faster per problem "
                 f"than the OpenCV loop ({b0:.1f}-{b1:.1f}x over {rounds} interleaved rounds); "
                 f"single-problem latency {r['latency_ratio_median']:.2f}x OpenCV's "
-                f"({l0:.2f}-{l1:.2f}x); compile {r['compile_s']:.2f} s; "
+                f"({l0:.2f}-{l1:.2f}x), called directly (its own jit, Python checks included) "
+                f"{r['latency_direct_ratio_median']:.2f}x; compile {r['compile_s']:.2f} s; "
                 f"RMS - OpenCV RMS p95 {r['rms_minus_opencv_p95']:.1e} px"
             )
 

@@ -25,6 +25,7 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 from jax.typing import ArrayLike
 
 from . import _se3
@@ -32,9 +33,9 @@ from ._camera import _distort_with_jacobian, _distortion_arg
 from ._frames import _assemble
 from ._matrix import matmul, matvec, transpose
 from ._numerics import eps
-from ._validation import as_float_arrays, check_trailing_shape
+from ._validation import check_trailing_shape, common_float_dtype
 
-__all__ = ["Status", "RefineResult", "refine", "LOSSES"]
+__all__ = ["Status", "RefineResult", "refine", "LOSSES", "CPU_COMPILER_OPTIONS"]
 
 LOSSES = ("l2", "huber", "cauchy")
 
@@ -441,7 +442,8 @@ def refine(
     named["loss_scale"] = loss_scale
     if distortion is not None:
         named["distortion"] = distortion
-    arrays = dict(zip(named, as_float_arrays(**named), strict=True))
+    dtype, converted = common_float_dtype(**named)
+    arrays = dict(zip(named, converted, strict=True))
     K, T, P, uv = (arrays[k] for k in ("K", "T_cam_world", "points_world", "pixels"))
     check_trailing_shape(K, "K", (3, 3))
     check_trailing_shape(T, "T_cam_world", (4, 4))
@@ -457,15 +459,18 @@ def refine(
         raise ValueError(
             f"refine needs at least 3 points per problem, got N = {n} {tuple(P.shape)}"
         )
-    if mask is None:
-        mask = jnp.ones(P.shape[:-1], dtype=bool)
-    mask = jnp.asarray(mask)
-    if mask.dtype != jnp.bool_:
-        raise TypeError(f"mask must be boolean, got dtype {mask.dtype} with shape {mask.shape}")
+    if mask is not None:
+        mask = mask if isinstance(mask, jax.Array) else np.asarray(mask)
+        if mask.dtype != jnp.bool_:
+            raise TypeError(f"mask must be boolean, got dtype {mask.dtype} with shape {mask.shape}")
+        if mask.shape[-1:] != (n,):
+            raise ValueError(f"mask must have shape (..., {n}), got {tuple(mask.shape)}")
     dist = arrays.get("distortion")
     if dist is not None:
         _distortion_arg(dist)
-    batch_parts = [K.shape[:-2], T.shape[:-2], P.shape[:-2], uv.shape[:-2], mask.shape[:-1]]
+    batch_parts = [K.shape[:-2], T.shape[:-2], P.shape[:-2], uv.shape[:-2]]
+    if mask is not None:
+        batch_parts.append(mask.shape[:-1])
     batch_parts.append(arrays["loss_scale"].shape)
     if dist is not None:
         batch_parts.append(dist.shape[:-1])
@@ -474,13 +479,11 @@ def refine(
     except ValueError as err:
         raise ValueError(
             "batch dimensions do not broadcast: "
-            f"K {K.shape}, T_cam_world {T.shape}, points_world {P.shape}, pixels {uv.shape}, "
-            f"mask {mask.shape}" + (f", distortion {dist.shape}" if dist is not None else "")
+            f"K {K.shape}, T_cam_world {T.shape}, points_world {P.shape}, pixels {uv.shape}"
+            + (f", mask {mask.shape}" if mask is not None else "")
+            + (f", distortion {dist.shape}" if dist is not None else "")
         ) from err
-    if mask.shape[-1:] != (n,):
-        raise ValueError(f"mask must have shape (..., {n}), got {tuple(mask.shape)}")
 
-    dtype = T.dtype
     # Gauss-Newton converges quadratically near the optimum, so stopping when the step or the
     # relative decrease is sqrt(eps) leaves an excess of about eps (relative) in the cost.
     options = _Options(
@@ -491,35 +494,58 @@ def refine(
         eps(dtype) if gradient_tolerance is None else float(gradient_tolerance),
         float(initial_damping),
     )
+    inputs = (K, T, P, uv, mask, dist, arrays["loss_scale"])
+    traced = any(isinstance(x, jax.core.Tracer) for x in inputs)
+    solve = _refine_cpu if not traced and jax.default_backend() == "cpu" else _refine
+    return solve(options, batch, dtype, *inputs)
+
+
+#: XLA options under which `refine` compiles when it is called outside a trace on CPU: LLVM
+#: may reassociate floating-point sums (and contract products into fused multiply-adds), so
+#: that it vectorises the sums over the points; NaN and infinity are honoured as always. XLA
+#: CPU otherwise evaluates a floating-point reduction one element at a time. Measured (1000
+#: problems of 50-200 points, float32, one process): 11.7-14.0 ms against 27.1-30.0 ms for the
+#: batched refinement, the same poses to 2.4e-6. Inside your own `jax.jit`, pass them there:
+#: `jax.jit(f, compiler_options=jaxframes.pose.CPU_COMPILER_OPTIONS)` (they then apply to all
+#: of `f`).
+CPU_COMPILER_OPTIONS = {
+    "xla_cpu_enable_fast_math": True,
+    "xla_cpu_fast_math_honor_nans": True,
+    "xla_cpu_fast_math_honor_infs": True,
+    "xla_cpu_fast_math_honor_division": True,
+    "xla_cpu_fast_math_honor_functions": True,
+}
+
+
+def _refine_batched(options, batch, dtype, K, T, P, uv, mask, dist, loss_scale):
+    """`refine` after its checks: converted to `dtype`, the batch flattened to one axis,
+    solved, and reshaped."""
+    K, T, P, uv, loss_scale = (jnp.asarray(x, dtype) for x in (K, T, P, uv, loss_scale))
+    dist = None if dist is None else jnp.asarray(dist, dtype)
+    mask = jnp.ones(P.shape[-2:-1], dtype=bool) if mask is None else jnp.asarray(mask)
     size = 1
     for d in batch:
         size *= d
 
     def flat(x, core):
-        return jnp.broadcast_to(x, batch + x.shape[x.ndim - core :]).reshape(
-            (size,) + x.shape[x.ndim - core :]
-        )
+        trailing = x.shape[x.ndim - core :]
+        return jnp.broadcast_to(x, batch + trailing).reshape((size,) + trailing)
 
-    inputs = (
-        flat(K, 2),
-        flat(T, 2),
-        flat(P, 2),
-        flat(uv, 2),
-        flat(mask, 1),
-        None if dist is None else flat(dist, 1),
-        flat(arrays["loss_scale"], 0),
-    )
-    result = _refine_flat(options, *inputs)
+    dist = None if dist is None else flat(dist, 1)
+    inputs = (flat(K, 2), flat(T, 2), flat(P, 2), flat(uv, 2), flat(mask, 1), dist)
+    inputs += (flat(loss_scale, 0),)
+    T_out, iterations, status, history = _pose_solution(options, *inputs)
+    result = _finish(options, inputs, T_out, iterations, status, history)
     return jax.tree_util.tree_map(lambda x: x.reshape(batch + x.shape[1:]), result)
 
 
 # Jitted here, not left to the caller: an eager call of a function containing a while loop
 # compiles that loop anew on every call (measured: about 2 s per eager `refine` call, against
 # 0.2 ms for the jitted call). Inside a caller's jit this is inlined.
-@functools.partial(jax.jit, static_argnums=(0,))
-def _refine_flat(options, *inputs):
-    T_out, iterations, status, history = _pose_solution(options, *inputs)
-    return _finish(options, inputs, T_out, iterations, status, history)
+_refine = jax.jit(_refine_batched, static_argnums=(0, 1, 2))
+_refine_cpu = jax.jit(
+    _refine_batched, static_argnums=(0, 1, 2), compiler_options=CPU_COMPILER_OPTIONS
+)
 
 
 def _problem(K, P, uv, mask, dist, loss_scale) -> _Problem:

@@ -13,7 +13,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax.typing import ArrayLike
 
-__all__ = ["as_float_arrays", "check_trailing_shape", "align_batch"]
+__all__ = ["as_float_arrays", "common_float_dtype", "check_trailing_shape", "align_batch"]
 
 
 def _is_weak(x: ArrayLike) -> bool:
@@ -21,8 +21,8 @@ def _is_weak(x: ArrayLike) -> bool:
     return isinstance(x, (int, float, list, tuple))
 
 
-def as_float_arrays(**named: ArrayLike) -> tuple[jax.Array, ...]:
-    """Converts named array-likes to jax arrays of one common floating dtype.
+def common_float_dtype(**named: ArrayLike) -> tuple[np.dtype, tuple[ArrayLike, ...]]:
+    """The common floating dtype of named array-likes, checked without device work.
 
     The dtype rule, in order:
       * the widest floating dtype among arguments that are arrays (NumPy or JAX);
@@ -31,17 +31,28 @@ def as_float_arrays(**named: ArrayLike) -> tuple[jax.Array, ...]:
     promote integers. Boolean and complex inputs are rejected: a rotation of booleans or of
     complex numbers is always a mistake.
 
+    Returns the dtype and the arguments with `shape`, `ndim` and `dtype`: JAX and NumPy arrays
+    (and tracers) as given, anything else as a NumPy array, or a JAX array where it holds
+    tracers.
+
     Raises:
       TypeError: an argument is boolean, complex or not numeric, naming the argument.
     """
-    arrays = {}
+    arrays = []
     float_dtypes = []
     for name, value in named.items():
-        try:
-            array = jnp.asarray(value)
-        except TypeError as err:
-            raise TypeError(f"{name} must be a real array, got {type(value).__name__}") from err
-        if array.dtype == jnp.bool_ or jnp.issubdtype(array.dtype, jnp.complexfloating):
+        array = value
+        if not isinstance(value, (jax.Array, np.ndarray)):
+            try:
+                array = np.asarray(value)
+            except (TypeError, ValueError, jax.errors.TracerArrayConversionError):
+                try:
+                    array = jnp.asarray(value)
+                except TypeError as err:
+                    raise TypeError(
+                        f"{name} must be a real array, got {type(value).__name__}"
+                    ) from err
+        if array.dtype == np.bool_ or jnp.issubdtype(array.dtype, jnp.complexfloating):
             raise TypeError(
                 f"{name} must have a real floating or integer dtype, got {array.dtype} "
                 f"with shape {array.shape}"
@@ -49,13 +60,23 @@ def as_float_arrays(**named: ArrayLike) -> tuple[jax.Array, ...]:
         if not jnp.issubdtype(array.dtype, jnp.number):
             raise TypeError(f"{name} must be numeric, got dtype {array.dtype}")
         if jnp.issubdtype(array.dtype, jnp.floating) and not _is_weak(value):
-            float_dtypes.append(array.dtype)
-        arrays[name] = array
+            float_dtypes.append(jax.dtypes.canonicalize_dtype(array.dtype))
+        arrays.append(array)
     if float_dtypes:
         dtype = max(float_dtypes, key=lambda d: np.dtype(d).itemsize)
     else:
-        dtype = jnp.zeros((), dtype=float).dtype
-    return tuple(a.astype(dtype) for a in arrays.values())
+        dtype = jax.dtypes.canonicalize_dtype(float)
+    return np.dtype(dtype), tuple(arrays)
+
+
+def as_float_arrays(**named: ArrayLike) -> tuple[jax.Array, ...]:
+    """Converts named array-likes to jax arrays of their `common_float_dtype`.
+
+    Raises:
+      TypeError: an argument is boolean, complex or not numeric, naming the argument.
+    """
+    dtype, arrays = common_float_dtype(**named)
+    return tuple(jnp.asarray(a, dtype) for a in arrays)
 
 
 def check_trailing_shape(x: jax.Array, name: str, trailing: Sequence[int]) -> None:

@@ -29,6 +29,7 @@ from scipy.optimize import least_squares
 from scipy.spatial.transform import Rotation
 
 import jaxframes as jf
+import jaxframes._pose as pose_impl
 import jaxframes.camera as camera
 import jaxframes.optim as optim
 import jaxframes.pose as pose
@@ -261,6 +262,30 @@ def test_refine_matches_opencv_float32(scene, refined, start):
     # ~1e-4 relative in the pose (measured 2e-5 m at 6 m, 5e-6 rad).
     angle, centre = _pose_errors(result.T_cam_world, T_cv)
     assert angle.max() <= 5e-5 and centre.max() <= 2e-4, (angle.max(), centre.max())
+
+
+@pytest.mark.parametrize("dtype", [np.float64, np.float32])
+def test_refine_called_directly(scene, refined, dtype):
+    """Called outside a trace, refine compiles with CPU_COMPILER_OPTIONS (reassociated sums):
+    the same accuracy against OpenCV as the jitted call above, and the same poses."""
+    _, P, U, starts = scene
+    cpu = jax.default_backend() == "cpu"
+    compiled_before = pose_impl._refine_cpu._cache_size()
+    args = (np.asarray(a, dtype) for a in (KB, starts["hard"], P, U))
+    direct = _numpy(pose.refine(*args, mask=ALL))
+    assert pose_impl._refine_cpu._cache_size() == compiled_before + cpu
+    assert direct.T_cam_world.dtype == dtype
+    assert np.all(direct.converged), direct.status
+    P_, U_, T_ = (np.asarray(a, dtype) for a in (P, U, starts["hard"]))
+    _, rms_cv = _cv_refine(T_, P_, U_)
+    jitted = refined("hard", dtype)
+    if dtype == np.float64:
+        assert_close(direct.rms, rms_cv, atol=1e-9)
+        assert_close(direct.T_cam_world, jitted.T_cam_world, atol=1e-7)
+    else:
+        assert_close(direct.rms, rms_cv, atol=1e-4)
+        angle, centre = _pose_errors(direct.T_cam_world, jitted.T_cam_world)
+        assert angle.max() <= 5e-5 and centre.max() <= 2e-4, (angle.max(), centre.max())
 
 
 # ----------------------------------------------------------------------------------------------
