@@ -46,7 +46,9 @@ class Status(enum.IntEnum):
     #: The step became negligible: `|delta| <= step_tolerance * (1 + |t|)` (a proposed step
     #: that small is taken without evaluating it; a rejected one that small ends the search).
     CONVERGED_STEP = 1
-    #: The relative decrease of the cost fell below `cost_tolerance`.
+    #: The relative decrease of the cost fell below `cost_tolerance`, or (least squares) the
+    #: decrease the Gauss-Newton model predicts for the next step did; that step is taken
+    #: without evaluating it.
     CONVERGED_COST = 2
     #: The gradient vanished: `max |g| <= gradient_tolerance * (1 + cost)`.
     CONVERGED_GRADIENT = 3
@@ -323,8 +325,12 @@ def _solve(problem: _Problem, R0: jax.Array, t0: jax.Array, options: _Options):
         diagonal = jnp.diagonal(H, axis1=-2, axis2=-1)
         floor = eps(dtype) * jnp.max(diagonal, axis=-1, keepdims=True)
         eye = jnp.eye(6, dtype=dtype)
-        damped = H + (damping[:, None] * jnp.maximum(diagonal, floor))[:, :, None] * eye[None]
+        scaling = damping[:, None] * jnp.maximum(diagonal, floor)
+        damped = H + scaling[:, :, None] * eye[None]
         delta, solved = _cholesky_solve(damped, -g)
+        # The decrease the damped Gauss-Newton model predicts for delta: with
+        # (H + S) delta = -g, -(g.delta + delta.H.delta / 2) = (delta.S.delta - g.delta) / 2.
+        predicted = 0.5 * jnp.sum(delta * (scaling * delta - g), axis=-1)
         T_step = _se3.exp(delta)
         R_try = matmul(R, T_step[:, :3, :3])
         t_try = matvec(R, T_step[:, :3, 3]) + t
@@ -339,6 +345,11 @@ def _solve(problem: _Problem, R0: jax.Array, t0: jax.Array, options: _Options):
         tolerance = options.step_tolerance * (1 + jnp.sqrt(jnp.sum(t * t, axis=-1)))
         small_proposed = solved & (step_try <= tolerance)
         small_step = (state.step_try <= tolerance) | small_proposed
+        # Likewise a proposed step whose predicted decrease is below the cost tolerance, for
+        # least squares only: reweighted H is no model of a robust cost's curvature (with it,
+        # the Cauchy cost stopped 3e-9 above the optimum, against 1e-9).
+        small_predicted = solved & (predicted <= options.cost_tolerance * cost)
+        small_predicted &= options.loss == "l2"
         small_gradient = jnp.max(jnp.abs(g), axis=-1) <= options.gradient_tolerance * (1 + cost)
         # A damping this large means no step decreases the cost any more: a minimum.
         stuck = (damping > 1 / eps(dtype)) | ~solved
@@ -346,7 +357,7 @@ def _solve(problem: _Problem, R0: jax.Array, t0: jax.Array, options: _Options):
             [
                 ~jnp.isfinite(cost),
                 small_gradient,
-                small_decrease,
+                small_decrease | small_predicted,
                 small_step | stuck,
                 iteration >= options.max_iterations,
             ],
@@ -361,7 +372,9 @@ def _solve(problem: _Problem, R0: jax.Array, t0: jax.Array, options: _Options):
         )
         # A step too small to be worth evaluating is still taken: it can change the cost only
         # by about eps, and it makes the pose as accurate as the iteration after it would.
-        blind = small_proposed & (status == Status.CONVERGED_STEP)
+        blind = (small_proposed & (status == Status.CONVERGED_STEP)) | (
+            small_predicted & (status == Status.CONVERGED_COST)
+        )
         R, t = pick(R_try, R, blind), pick(t_try, t, blind)
         history = jnp.where(
             jnp.arange(options.max_iterations, dtype=state.iteration.dtype)[None, :]
@@ -415,9 +428,11 @@ def refine(
       loss_scale: (...) the robust loss's scale `c` in pixels (inlier threshold).
       max_iterations: maximum LM iterations (accepted and rejected) per problem.
       step_tolerance: converged when `|delta| <= step_tolerance * (1 + |t|)`; default
-        `10 eps` of the dtype.
+        `sqrt(eps)` of the dtype (Gauss-Newton's quadratic convergence then leaves an excess
+        cost of about eps relative).
       cost_tolerance: converged when an accepted step decreases the cost by less than
-        `cost_tolerance * cost`; default `10 eps`.
+        `cost_tolerance * cost` (for loss "l2" also when the next step is predicted to);
+        default `sqrt(eps)`.
       gradient_tolerance: converged when `max |g| <= gradient_tolerance * (1 + cost)`;
         default `eps`.
       initial_damping: the starting LM damping factor (relative to diag(H)).

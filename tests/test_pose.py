@@ -264,6 +264,22 @@ def test_refine_matches_opencv_float32(scene, refined, start):
     assert angle.max() <= 5e-5 and centre.max() <= 2e-4, (angle.max(), centre.max())
 
 
+def test_refine_predicted_decrease_saves_an_evaluation(scene, refined):
+    """Least squares: a proposed step whose predicted decrease is below cost_tolerance * cost
+    is taken without evaluating it. Without that criterion (cost_tolerance = 0) the same
+    optimum takes one more pass over the points."""
+    _, P, U, starts = scene
+    default = refined("easy")
+    without = _run(starts["easy"], P, U, cost_tolerance=0.0)
+    assert np.all(default.converged) and np.all(without.converged)
+    assert np.all(default.status == int(pose.Status.CONVERGED_COST)), default.status
+    saved = without.iterations - default.iterations
+    assert np.all(saved >= 0) and saved.mean() >= 0.9, saved
+    # Both stop within step_tolerance * (1 + |t|) ~ 5e-8 of the optimum, where the cost is flat.
+    assert_close(default.T_cam_world, without.T_cam_world, atol=1e-7)
+    assert_close(default.cost, without.cost, atol=0, rtol=1e-13)
+
+
 @pytest.mark.parametrize("dtype", [np.float64, np.float32])
 def test_refine_called_directly(scene, refined, dtype):
     """Called outside a trace, refine compiles with CPU_COMPILER_OPTIONS (reassociated sums):
