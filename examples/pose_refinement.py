@@ -180,12 +180,16 @@ def run_batch(args) -> bool:
     points_world = jnp.asarray(np.stack([s[2] for s in scenes]))
     pixels = jnp.asarray(np.stack([s[3] for s in scenes]))
 
-    @jax.jit
     def solve(points_world, pixels):
         initial = jf.pose.pnp(K, points_world, pixels)
         return jf.pose.refine(
             K, initial.T_cam_world, points_world, pixels, loss="cauchy", loss_scale=2.0
         )
+
+    # One jit around pnp and refine. On CPU it compiles with the options that `refine` called
+    # on its own uses: XLA may then vectorise the sums over the points (about 2x faster).
+    cpu = jax.default_backend() == "cpu"
+    solve = jax.jit(solve, compiler_options=jf.pose.CPU_COMPILER_OPTIONS if cpu else None)
 
     start = time.perf_counter()
     jax.block_until_ready(solve(points_world, pixels))
