@@ -455,8 +455,11 @@ def test_refine_with_distortion_matches_opencv():
 # refine: degenerate and bad input
 
 
-def test_refine_degenerate_batch(scene, refined):
-    """Bad problems in one batch with good ones: each is reported, the others are unaffected."""
+@pytest.mark.parametrize("call", ["jit", "direct"])
+def test_refine_degenerate_batch(scene, refined, call):
+    """Bad problems in one batch with good ones: each is reported, the others are unaffected.
+    Under a plain jit, and called directly (compiled with CPU_COMPILER_OPTIONS on CPU: NaN and
+    infinity must be honoured there too)."""
     T_true, P, U, starts = scene
     T0, P, U, K_ = starts["easy"].copy(), P.copy(), U.copy(), KB.copy()
     mask = ALL.copy()
@@ -499,7 +502,10 @@ def test_refine_degenerate_batch(scene, refined):
     T0[10, 2, 3] -= 20.0
     behind = (9, 10)
 
-    result = _run(T0, P, U, mask=mask, K_=K_)
+    if call == "jit":
+        result = _run(T0, P, U, mask=mask, K_=K_)
+    else:
+        result = _numpy(pose.refine(K_, T0, P, U, mask=mask))
     for b, status in expected.items():
         assert result.status[b] == status, (b, result.status[b], status)
         assert not result.converged[b], b
@@ -515,7 +521,10 @@ def test_refine_degenerate_batch(scene, refined):
     # The good problems are unaffected by their neighbours.
     good = np.arange(11, B)
     assert np.all(result.converged[good])
-    assert_close(result.T_cam_world[good], refined("easy").T_cam_world[good], atol=1e-12)
+    # Bit for bit under the same compilation; the direct call's reassociated sums move the
+    # stopping point within the step tolerance (~5e-8).
+    atol = 1e-12 if call == "jit" else 1e-7
+    assert_close(result.T_cam_world[good], refined("easy").T_cam_world[good], atol=atol)
     # Reported failures carry no NaN pose where the input was finite.
     assert_finite(result.T_cam_world[[2, 3, 5, 8, 9, 10]])
 
