@@ -416,6 +416,10 @@ def refine(
     `distortion` and `loss_scale` are exact, by implicit differentiation at the optimum; the
     starting pose gets zero gradient. Differentiate only converged results.
 
+    `refine` jits itself. Called outside a trace on CPU, it compiles with
+    `CPU_COMPILER_OPTIONS` (about 2x faster batched); inside a `jax.jit` of your own, pass
+    them there: `jax.jit(f, compiler_options=jaxframes.pose.CPU_COMPILER_OPTIONS)`.
+
     Args:
       K: (..., 3, 3) intrinsics, pixels.
       T_cam_world: (..., 4, 4) starting world-to-camera poses (rigid).
