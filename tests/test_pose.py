@@ -283,13 +283,18 @@ def test_refine_predicted_decrease_saves_an_evaluation(scene, refined):
 @pytest.mark.parametrize("dtype", [np.float64, np.float32])
 def test_refine_called_directly(scene, refined, dtype):
     """Called outside a trace, refine compiles with CPU_COMPILER_OPTIONS (reassociated sums):
-    the same accuracy against OpenCV as the jitted call above, and the same poses."""
+    the same accuracy against OpenCV as the jitted call above, and the same poses; as does a
+    caller's own jit with those options (the documented way inside a jit)."""
     _, P, U, starts = scene
     cpu = jax.default_backend() == "cpu"
     compiled_before = pose_impl._refine_cpu._cache_size()
-    args = (np.asarray(a, dtype) for a in (KB, starts["hard"], P, U))
+    args = tuple(np.asarray(a, dtype) for a in (KB, starts["hard"], P, U))
     direct = _numpy(pose.refine(*args, mask=ALL))
     assert pose_impl._refine_cpu._cache_size() == compiled_before + cpu
+    own_jit = jax.jit(pose.refine, compiler_options=pose.CPU_COMPILER_OPTIONS if cpu else None)
+    own = _numpy(own_jit(*args, mask=ALL))
+    assert np.all(own.converged) and np.all(own.iterations == direct.iterations)
+    assert_close(own.T_cam_world, direct.T_cam_world, atol=1e-12 if dtype == np.float64 else 1e-5)
     assert direct.T_cam_world.dtype == dtype
     assert np.all(direct.converged), direct.status
     P_, U_, T_ = (np.asarray(a, dtype) for a in (P, U, starts["hard"]))
