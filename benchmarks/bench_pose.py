@@ -19,6 +19,7 @@ machine; the ratios are medians over the rounds, with their range.
 
     python benchmarks/bench_pose.py              # 1000 problems per set
     python benchmarks/bench_pose.py --problems 200 --quick
+    python benchmarks/bench_pose.py --cores 1   # pinned to one core, as OpenCV's loop runs
 
 Results: `benchmarks/results/pose.json` and a markdown summary on stdout.
 """
@@ -28,13 +29,28 @@ from __future__ import annotations
 import argparse
 import functools
 import json
+import os
+import sys
 import time
 from pathlib import Path
 
-import cv2
-import jax
-import jax.numpy as jnp
-import numpy as np
+
+def _pin_cores(argv: list[str]) -> int | None:
+    """`--cores N`: pin this process to its first N allowed cores before JAX starts (XLA sizes
+    its thread pool from the affinity mask when its CPU client is created)."""
+    if "--cores" not in argv:
+        return None
+    count = int(argv[argv.index("--cores") + 1])
+    os.sched_setaffinity(0, sorted(os.sched_getaffinity(0))[:count])
+    return count
+
+
+_pin_cores(sys.argv)
+
+import cv2  # noqa: E402
+import jax  # noqa: E402
+import jax.numpy as jnp  # noqa: E402
+import numpy as np  # noqa: E402
 
 jax.config.update("jax_enable_x64", True)  # float32 runs pass float32 arrays explicitly
 
@@ -260,7 +276,14 @@ def main():
     parser.add_argument("--problems", type=int, default=1000)
     parser.add_argument("--quick", action="store_true", help="3 timing rounds instead of 7")
     parser.add_argument("--out", type=Path, default=Path(__file__).parent / "results")
+    parser.add_argument(
+        "--cores",
+        type=int,
+        help="run on this many cores (OpenCV's refinement is single-threaded; XLA's thread "
+        "pool costs small problems more than it gains)",
+    )
     args = parser.parse_args()
+    print(f"cores: {len(os.sched_getaffinity(0))} of {os.cpu_count()}")
     rounds = 3 if args.quick else 7
     rng = np.random.default_rng(0)
     reports = [
@@ -268,7 +291,8 @@ def main():
         run_set("hard (30 deg, 30%)", make_problems(rng, args.problems, 30.0, 0.30), rounds),
     ]
     args.out.mkdir(parents=True, exist_ok=True)
-    (args.out / "pose.json").write_text(json.dumps(reports, indent=1))
+    name = "pose.json" if args.cores is None else f"pose_cores{args.cores}.json"
+    (args.out / name).write_text(json.dumps(reports, indent=1))
 
 
 if __name__ == "__main__":
