@@ -60,6 +60,9 @@ import jaxframes as jf  # noqa: E402
 
 K = np.array([[520.0, 0.0, 319.5], [0.0, 520.0, 239.5], [0.0, 0.0, 1.0]])
 MAX_POINTS = 200
+# Single-problem latency: the median over this many problems (each the median of 5 calls), as
+# OpenCV's is the median over its loop.
+LATENCY_PROBLEMS = 20
 
 
 def make_problems(rng, count, rotation_deg, translation_frac):
@@ -132,9 +135,10 @@ def opencv_solve(problems, method, criteria=None):
 
 
 def jaxframes_solve(problems, dtype, **options):
-    """`(result, batched, args, compile_s, single, one, direct)`: the batched result, the
-    compiled batched and single-problem functions with their arguments, the batched compile
-    time, and `refine` called directly (its own jit) on the same arguments."""
+    """`(result, batched, args, compile_s, single, ones, direct)`: the batched result, the
+    compiled batched and single-problem functions with their arguments (the first
+    LATENCY_PROBLEMS problems, one at a time), the batched compile time, and `refine` called
+    directly (its own jit)."""
     Kd = jnp.asarray(K, dtype)
     args = tuple(jnp.asarray(problems[k], dtype) for k in ("T_start", "points", "pixels")) + (
         jnp.asarray(problems["mask"]),
@@ -152,9 +156,10 @@ def jaxframes_solve(problems, dtype, **options):
     compiled = jit(solve).lower(*args).compile()
     compile_s = time.perf_counter() - start
     result = compiled(*args)
-    one = tuple(a[:1] for a in args)
+    ones = [tuple(a[i : i + 1] for a in args) for i in range(LATENCY_PROBLEMS)]
+    one = ones[0]
     single = jit(solve).lower(*one).compile()
-    return result, compiled, args, compile_s, single, one, solve
+    return result, compiled, args, compile_s, single, ones, solve
 
 
 def interleaved_timings(problems, ours, rounds):
@@ -168,10 +173,10 @@ def interleaved_timings(problems, ours, rounds):
         _, cv_times = opencv_solve(problems, "refine_lm")
         cv_totals.append(cv_times.sum())
         cv_singles.append(float(np.median(cv_times)))
-        for name, (_, batched, args, _, single, one, direct) in ours.items():
+        for name, (_, batched, args, _, single, ones, direct) in ours.items():
             batch_s = median_seconds(batched, args, 1)
-            latency_s = median_seconds(single, one, 20)
-            direct_s = median_seconds(direct, one, 20)
+            latency_s = float(np.median([median_seconds(single, one, 5) for one in ones]))
+            direct_s = float(np.median([median_seconds(direct, one, 5) for one in ones]))
             seconds[name]["batched"].append(batch_s)
             seconds[name]["latency"].append(latency_s)
             seconds[name]["latency_direct"].append(direct_s)
