@@ -143,7 +143,9 @@ def _evaluate(problem: _Problem, R: jax.Array, t: jax.Array, options: _Options, 
     `[b, q x b]` and rotated back once per problem: `H = D^T H' D`, `D = diag(R, R)`.
 
     Returns:
-      cost (B,), in_front (B, N), and, with `with_normal`, H (B, 6, 6) and g (B, 6).
+      with `with_normal`: cost (B,), in_front (B, N), H (B, 6, 6) and g (B, 6); without: the
+      (B, N) terms `m_i rho_i` of twice the cost, in_front (B, N), and the (B, N) terms
+      `m_i |r_i|^2`, for the caller to sum with its other sums.
     """
     r = [[R[:, i, j][:, None] for j in range(3)] for i in range(3)]
     X, Y, Z = problem.X, problem.Y, problem.Z
@@ -171,7 +173,7 @@ def _evaluate(problem: _Problem, R: jax.Array, t: jax.Array, options: _Options, 
     rho, weight = _robust(squared, options.loss, problem.loss_scale[:, None])
     usable = jnp.where(in_front, problem.weight, 0.0)
     if not with_normal:
-        return 0.5 * jnp.sum(usable * rho, axis=-1), in_front, jnp.sum(usable * squared, axis=-1)
+        return usable * rho, in_front, usable * squared
     # d (u, v) / d (x_d, y_d) = [[fx, s], [0, fy]]; d (x_d, y_d) / d (x, y) = J_dist;
     # d (x, y) / d p_cam = [[1/z, 0, -x/z], [0, 1/z, -y/z]].
     if problem.distortion is not None:
@@ -209,12 +211,24 @@ def _evaluate(problem: _Problem, R: jax.Array, t: jax.Array, options: _Options, 
 
 
 def _sum_points(terms: list[jax.Array]) -> tuple[jax.Array, ...]:
-    """Sums of (B, N) arrays over their last axis, as one variadic reduction (not
-    differentiable: used only where no derivative is taken)."""
+    """Sums of (B, N) arrays over their last axis, as one variadic reduction: one kernel, into
+    which XLA fuses the terms' computation."""
+    return _variadic_sum(*terms)
+
+
+@jax.custom_jvp
+def _variadic_sum(*terms: jax.Array) -> tuple[jax.Array, ...]:
     zeros = tuple(jnp.zeros((), t.dtype) for t in terms)
     return jax.lax.reduce(
-        tuple(terms), zeros, lambda a, b: tuple(x + y for x, y in zip(a, b, strict=True)), (1,)
+        terms, zeros, lambda a, b: tuple(x + y for x, y in zip(a, b, strict=True)), (1,)
     )
+
+
+@_variadic_sum.defjvp
+def _variadic_sum_jvp(primals, tangents):
+    # A variadic reduction with a custom body has no transpose rule; the tangents' plain sums
+    # do, so reverse mode works too.
+    return _variadic_sum(*primals), tuple(jnp.sum(t, axis=-1) for t in tangents)
 
 
 def _cholesky_solve(A: jax.Array, b: jax.Array) -> tuple[jax.Array, jax.Array]:
@@ -241,8 +255,8 @@ def _collinear(problem: _Problem) -> jax.Array:
     # for accuracy far from the origin).
     w, X, Y, Z = jax.lax.stop_gradient((problem.weight, problem.X, problem.Y, problem.Z))
     count, *first = _sum_points([w, w * X, w * Y, w * Z])
-    count = jnp.maximum(count, 1)
-    centred = [c - (m / count)[:, None] for c, m in zip((X, Y, Z), first, strict=True)]
+    inv_count = 1 / jnp.maximum(count, 1)
+    centred = [c - (m * inv_count)[:, None] for c, m in zip((X, Y, Z), first, strict=True)]
     pairs = [(0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2)]
     C00, C01, C02, C11, C12, C22 = _sum_points([w * centred[i] * centred[j] for i, j in pairs])
     C = [[C00, C01, C02], [C01, C11, C12], [C02, C12, C22]]
@@ -621,7 +635,8 @@ def _pose_solution_bwd(options, residuals, cotangents):
                 None if dist_ is None else dist_[None],
                 scale_[None],
             )
-            return _evaluate(problem, T[None, :3, :3], T[None, :3, 3], options, False)[0][0]
+            rho = _evaluate(problem, T[None, :3, :3], T[None, :3, 3], options, False)[0]
+            return 0.5 * jnp.sum(rho)
 
         _, pull_delta = jax.vjp(lambda d: matmul(T_s, _se3.exp(d)), zero)
         (ct_delta,) = pull_delta(ct)
@@ -644,17 +659,21 @@ def _finish(options, inputs, T_out, iterations, status, history):
     K, _, P, uv, mask, dist, loss_scale = inputs
     problem = _problem(K, P, uv, mask, dist, loss_scale)
     R, t = T_out[:, :3, :3], T_out[:, :3, 3]
-    cost, in_front, squared = _evaluate(problem, R, t, options, with_normal=False)
+    rho, in_front, squared = _evaluate(problem, R, t, options, with_normal=False)
     usable = problem.weight
-    count = jnp.sum(usable, axis=-1)
+    # Every sum over the points in one reduction (each is a kernel of its own otherwise, two
+    # on XLA CPU, and a single problem's latency is mostly the kernels' count): the cost,
+    # the squared residuals, the usable points, the unmasked non-finite ones and those behind.
+    behind = jnp.where(in_front, 0, usable)
+    terms = [rho, squared, usable, mask.astype(usable.dtype) - usable, behind]
+    cost, squared, count, bad_data, behind = _sum_points(terms)
+    cost = 0.5 * cost
     rms = jnp.sqrt(squared / jnp.maximum(count, 1))
     finite_pose = jnp.all(jnp.isfinite(T_out), axis=(-2, -1)) & jnp.all(
         jnp.isfinite(K), axis=(-2, -1)
     )
-    bad_data = jnp.any(mask & ~(jnp.all(jnp.isfinite(P), -1) & jnp.all(jnp.isfinite(uv), -1)), -1)
-    behind = jnp.any((usable > 0) & ~in_front, axis=-1)
     status = jnp.select(
-        [~finite_pose | bad_data, count < 3, _collinear(problem), behind],
+        [~finite_pose | (bad_data > 0), count < 3, _collinear(problem), behind > 0],
         [
             jnp.int32(Status.INVALID_INPUT),
             jnp.int32(Status.TOO_FEW_POINTS),
@@ -663,5 +682,5 @@ def _finish(options, inputs, T_out, iterations, status, history):
         ],
         status,
     )
-    converged = jnp.isin(status, jnp.asarray([int(s) for s in _CONVERGED], jnp.int32))
+    converged = functools.reduce(jnp.logical_or, [status == s for s in _CONVERGED])
     return RefineResult(T_out, cost, rms, iterations, history, converged, status)

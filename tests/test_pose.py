@@ -575,7 +575,8 @@ def test_refine_bad_input_raises(scene):
 
 
 def test_refine_implicit_gradients(scene):
-    """jax.grad of a scalar of the refined pose against central differences of refine."""
+    """jax.grad of a scalar of the refined pose, and of the final RMS, against central
+    differences of refine."""
     _, P_all, U_all, starts = scene
     n_real = 30  # 30 of the 120 slots used: their gradients are checked, the others must be 0
     mask = np.zeros(N, bool)
@@ -590,6 +591,11 @@ def test_refine_implicit_gradients(scene):
         return objective(pose.refine(K_, T0_, P_, U_, mask=mask).T_cam_world)
 
     g_K, g_P, g_U, g_T0 = jax.jit(jax.grad(f, argnums=(0, 1, 2, 3)))(K, P, U, T0)
+
+    def rms(K_, P_, U_):
+        return pose.refine(K_, T0, P_, U_, mask=mask).rms
+
+    rms_grads = jax.jit(jax.grad(rms, argnums=(0, 1, 2)))(K, P, U)
     assert_finite((g_K, g_P, g_U))
     np.testing.assert_array_equal(np.asarray(g_T0), 0.0)  # the start does not matter
     np.testing.assert_array_equal(np.asarray(g_P)[n_real:], 0.0)  # masked points do not
@@ -605,7 +611,7 @@ def test_refine_implicit_gradients(scene):
             k, p, u = K.copy(), P.copy(), U.copy()
             {"K": k, "P": p, "U": u}[name].reshape(-1)[i] += sign * h
             rows.append((k, p, u))
-    values = []
+    values, rms_values = [], []
     for start in range(0, len(rows), B):
         chunk = rows[start : start + B]
         chunk = chunk + [chunk[-1]] * (B - len(chunk))
@@ -615,9 +621,15 @@ def test_refine_implicit_gradients(scene):
         )
         assert np.all(result.converged)
         values.append(np.sum(W * result.T_cam_world[:, :3, :], axis=(-2, -1)))
-    values = np.concatenate(values)[: len(rows)]
-    fd = (values[: len(entries)] - values[len(entries) :]) / (2 * h)
-    fd_K, fd_P, fd_U = fd[:9].reshape(3, 3), fd[9 : 9 + 3 * n_real], fd[9 + 3 * n_real :]
+        rms_values.append(result.rms)
+
+    def differences(values):
+        values = np.concatenate(values)[: len(rows)]
+        fd = (values[: len(entries)] - values[len(entries) :]) / (2 * h)
+        return fd[:9].reshape(3, 3), fd[9 : 9 + 3 * n_real], fd[9 + 3 * n_real :]
+
+    fd_K, fd_P, fd_U = differences(values)
+    rms_K, rms_P, rms_U = differences(rms_values)
     # refine's pose is converged to ~1e-12 (quadratic convergence below the step tolerance),
     # so the differences carry ~1e-12 / h = 1e-6 relative noise: 1e-5 relative to the largest
     # entry of each gradient.
@@ -625,6 +637,9 @@ def test_refine_implicit_gradients(scene):
         ("K", g_K, fd_K),
         ("points_world", np.asarray(g_P)[:n_real].reshape(-1), fd_P),
         ("pixels", np.asarray(g_U)[:n_real].reshape(-1), fd_U),
+        ("rms by K", rms_grads[0], rms_K),
+        ("rms by points_world", np.asarray(rms_grads[1])[:n_real].reshape(-1), rms_P),
+        ("rms by pixels", np.asarray(rms_grads[2])[:n_real].reshape(-1), rms_U),
     ]:
         grad = np.asarray(grad)
         scale = np.abs(ref).max()
