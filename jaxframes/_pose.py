@@ -140,10 +140,11 @@ def _evaluate(problem: _Problem, R: jax.Array, t: jax.Array, options: _Options, 
     `delta = (v, omega)` of `T = [R, t]` is `[b^T R, (q x b)^T R]` per residual row, with
     `q = R p_i` and `b` the row of the projection Jacobian in camera coordinates
     (d r / d p_cam). The normal equations are accumulated in the rotated coordinates
-    `[b, q x b]` and rotated back once per problem: `H = D^T H' D`, `D = diag(R, R)`.
+    `[b, q x b]`, that is for `delta' = D delta` with `D = diag(R, R)`: `H' = D H D^T`,
+    `g' = D g`; the solver works in them (see `_solve`).
 
     Returns:
-      with `with_normal`: cost (B,), in_front (B, N), H (B, 6, 6) and g (B, 6); without: the
+      with `with_normal`: cost (B,), in_front (B, N), H' (B, 6, 6) and g' (B, 6); without: the
       (B, N) terms `m_i rho_i` of twice the cost, in_front (B, N), and the (B, N) terms
       `m_i |r_i|^2`, for the caller to sum with its other sums.
     """
@@ -205,9 +206,13 @@ def _evaluate(problem: _Problem, R: jax.Array, t: jax.Array, options: _Options, 
     g = list(sums[1 + len(pairs) :])
     H = jnp.stack([jnp.stack(h, axis=-1) for h in H], axis=-2)
     g = jnp.stack(g, axis=-1)
-    # Rotate back: J = J' D with D = diag(R, R), so H = D^T H' D and g = D^T g'.
-    D = jnp.zeros_like(H).at[:, :3, :3].set(R).at[:, 3:, 3:].set(R)
-    return cost, in_front, matmul(matmul(transpose(D), H), D), matvec(transpose(D), g)
+    return cost, in_front, H, g
+
+
+def _rotate_back(R: jax.Array, x: jax.Array) -> jax.Array:
+    """`D^T x` for (B, 6) tangent vectors `x = D y` with `D = diag(R, R)`."""
+    R_t = transpose(R)
+    return jnp.concatenate([matvec(R_t, x[:, :3]), matvec(R_t, x[:, 3:])], axis=-1)
 
 
 def _sum_points(terms: list[jax.Array]) -> tuple[jax.Array, ...]:
@@ -276,7 +281,7 @@ class _State(NamedTuple):
     R: jax.Array  # the best pose so far
     t: jax.Array
     cost: jax.Array
-    H: jax.Array  # normal equations at the best pose
+    H: jax.Array  # normal equations at the best pose, rotated (`_evaluate`)
     g: jax.Array
     R_try: jax.Array  # the candidate evaluated next
     t_try: jax.Array
@@ -334,17 +339,21 @@ def _solve(problem: _Problem, R0: jax.Array, t0: jax.Array, options: _Options):
         damping = jnp.where(accept, state.damping * 0.3, state.damping * 4)
         damping = jnp.where(first, state.damping, damping)
 
-        # The next candidate, from the best pose: (H + damping diag(H)) delta = -g, with
-        # Marquardt's scaling floored so that unobservable directions stay damped.
+        # The next candidate, from the best pose, solved in the rotated coordinates of H' and
+        # g' (`_evaluate`): (H' + damping diag(H')) delta' = -g', Marquardt's scaling floored
+        # so that unobservable directions stay damped, then delta = D^T delta' (D = diag(R, R)
+        # is orthogonal: |delta| = |delta'|). Rotating the 6-vector back instead of H' spares
+        # the 6x6 products (kernels that dominate a single problem's latency).
         diagonal = jnp.diagonal(H, axis1=-2, axis2=-1)
         floor = eps(dtype) * jnp.max(diagonal, axis=-1, keepdims=True)
         eye = jnp.eye(6, dtype=dtype)
         scaling = damping[:, None] * jnp.maximum(diagonal, floor)
         damped = H + scaling[:, :, None] * eye[None]
-        delta, solved = _cholesky_solve(damped, -g)
-        # The decrease the damped Gauss-Newton model predicts for delta: with
-        # (H + S) delta = -g, -(g.delta + delta.H.delta / 2) = (delta.S.delta - g.delta) / 2.
-        predicted = 0.5 * jnp.sum(delta * (scaling * delta - g), axis=-1)
+        delta_rotated, solved = _cholesky_solve(damped, -g)
+        # The decrease the damped Gauss-Newton model predicts for the step: with
+        # (H' + S) d = -g', -(g'.d + d.H'.d / 2) = (d.S.d - g'.d) / 2.
+        predicted = 0.5 * jnp.sum(delta_rotated * (scaling * delta_rotated - g), axis=-1)
+        delta = _rotate_back(R, delta_rotated)
         T_step = _se3.exp(delta)
         R_try = matmul(R, T_step[:, :3, :3])
         t_try = matvec(R, T_step[:, :3, 3]) + t
@@ -364,7 +373,8 @@ def _solve(problem: _Problem, R0: jax.Array, t0: jax.Array, options: _Options):
         # the Cauchy cost stopped 3e-9 above the optimum, against 1e-9).
         small_predicted = solved & (predicted <= options.cost_tolerance * cost)
         small_predicted &= options.loss == "l2"
-        small_gradient = jnp.max(jnp.abs(g), axis=-1) <= options.gradient_tolerance * (1 + cost)
+        gradient = jnp.abs(_rotate_back(R, g))
+        small_gradient = jnp.max(gradient, axis=-1) <= options.gradient_tolerance * (1 + cost)
         # A damping this large means no step decreases the cost any more: a minimum.
         stuck = (damping > 1 / eps(dtype)) | ~solved
         status = jnp.select(
