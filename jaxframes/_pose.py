@@ -473,6 +473,67 @@ def refine(
     Raises:
       ValueError, TypeError: bad shapes, N < 3, unknown loss, bad dtypes (at trace time).
     """
+    values = (K, T_cam_world, points_world, pixels, mask, distortion, loss_scale)
+    statics = (loss, max_iterations, step_tolerance, cost_tolerance, gradient_tolerance)
+    statics += (initial_damping,)
+    key = _signature(values, statics)
+    plan = _PLANS.get(key) if key is not None else None
+    if plan is None:
+        plan = _plan(*values, *statics)
+        if key is not None:
+            if len(_PLANS) >= 256:
+                _PLANS.clear()
+            _PLANS[key] = plan
+    options, batch, dtype, inputs = plan
+    if key is not None:  # arrays and Python scalars only: passed on as they are
+        inputs = values
+    traced = any(isinstance(x, jax.core.Tracer) for x in inputs)
+    solve = _refine_cpu if not traced and jax.default_backend() == "cpu" else _refine
+    return solve(options, batch, dtype, *inputs)
+
+
+# `refine`'s checks by argument signature: they depend on shapes, dtypes and the static
+# arguments only, and took 57 of the 157 us of a direct call on one problem (one core).
+_PLANS: dict = {}
+
+
+def _signature(values: tuple, statics: tuple) -> tuple | None:
+    """A hashable key for `_PLANS`, or None where the arguments are not all arrays, Python
+    numbers and hashable statics (lists and tracers are checked on every call)."""
+    key = [jax.config.jax_enable_x64, statics]
+    for x in values:
+        if x is None or type(x) in (int, float):
+            key.append(type(x))
+        elif isinstance(x, jax.core.Tracer):
+            return None
+        elif isinstance(x, (jax.Array, np.ndarray)):
+            key.append((x.shape, x.dtype))
+        else:
+            return None
+    key = tuple(key)
+    try:
+        hash(key)
+    except TypeError:
+        return None
+    return key
+
+
+def _plan(
+    K,
+    T_cam_world,
+    points_world,
+    pixels,
+    mask,
+    distortion,
+    loss_scale,
+    loss,
+    max_iterations,
+    step_tolerance,
+    cost_tolerance,
+    gradient_tolerance,
+    initial_damping,
+):
+    """`refine`'s argument checks: `(options, batch, dtype, inputs)`, raising for bad input."""
     if loss not in LOSSES:
         raise ValueError(f"loss must be one of {LOSSES}, got {loss!r}")
     if (
@@ -537,10 +598,7 @@ def refine(
         eps(dtype) if gradient_tolerance is None else float(gradient_tolerance),
         float(initial_damping),
     )
-    inputs = (K, T, P, uv, mask, dist, arrays["loss_scale"])
-    traced = any(isinstance(x, jax.core.Tracer) for x in inputs)
-    solve = _refine_cpu if not traced and jax.default_backend() == "cpu" else _refine
-    return solve(options, batch, dtype, *inputs)
+    return options, batch, dtype, (K, T, P, uv, mask, dist, arrays["loss_scale"])
 
 
 #: XLA options under which `refine` compiles when it is called outside a trace on CPU: LLVM

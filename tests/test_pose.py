@@ -291,6 +291,12 @@ def test_refine_called_directly(scene, refined, dtype):
     args = tuple(np.asarray(a, dtype) for a in (KB, starts["hard"], P, U))
     direct = _numpy(pose.refine(*args, mask=ALL))
     assert pose_impl._refine_cpu._cache_size() == compiled_before + cpu
+    # A second call reuses the checks of the first (by argument signature) and its compilation.
+    again = _numpy(pose.refine(*args, mask=ALL))
+    assert pose_impl._refine_cpu._cache_size() == compiled_before + cpu
+    np.testing.assert_array_equal(again.T_cam_world, direct.T_cam_world)
+    with pytest.raises(ValueError, match="mask"):  # another signature is checked again
+        pose.refine(*args, mask=ALL[:, :-1])
     own_jit = jax.jit(pose.refine, compiler_options=pose.CPU_COMPILER_OPTIONS if cpu else None)
     own = _numpy(own_jit(*args, mask=ALL))
     assert np.all(own.converged) and np.all(own.iterations == direct.iterations)
