@@ -223,6 +223,11 @@ def _inverse_power_of_two(x: jax.Array) -> jax.Array:
     return jnp.where(normal, reciprocal, jnp.ones_like(x))
 
 
+def _scale_columns(m: list[list[jax.Array]], factors: list[jax.Array]) -> list[list[jax.Array]]:
+    """The entries `m[i][j] * factors[j]` of 3x3 blocks given as entries (`M D^-1`)."""
+    return [[m[i][j] * factors[j] for j in range(3)] for i in range(3)]
+
+
 def _inverse_scalars(m: list[list[jax.Array]]) -> list[jax.Array]:
     """The per-frame numbers of the inverse of 3x3 blocks given as entries `m[i][j]` (...):
     `[1 / s_0, 1 / s_1, 1 / s_2, 1 / det(M D^-1)]`, the last NaN where the block is singular.
@@ -241,7 +246,7 @@ def _inverse_scalars(m: list[list[jax.Array]]) -> list[jax.Array]:
         )
         for j in range(3)
     ]
-    md = [[m[i][j] * inv_scale[j] for j in range(3)] for i in range(3)]
+    md = _scale_columns(m, inv_scale)
     # The determinant with partial pivoting (see `det3_pivoted` for why not the triple product).
     numerator, pivot = det3_pivoted(md)
     adj = adjugate3_entries(md)
@@ -286,7 +291,7 @@ def _general_inverse(T: jax.Array, where: str, name: str = "T") -> tuple[jax.Arr
         _checking.invertible(singular, numerator / jnp.where(pivot == 0, 1, pivot), where, name)
     inv_det = jnp.where(singular, 0, inv_det)
     # M^-1 = D^-1 adj(M D^-1) / det(M D^-1): row i carries 1 / s_i.
-    adj = adjugate3_entries([[m[i][j] * inv_scale[j] for j in range(3)] for i in range(3)])
+    adj = adjugate3_entries(_scale_columns(m, inv_scale))
     M_inv = [[adj[i][j] * (inv_det * inv_scale[i]) for j in range(3)] for i in range(3)]
     rows = [
         jnp.stack(M_inv[i] + [-(M_inv[i][0] * t[0] + M_inv[i][1] * t[1] + M_inv[i][2] * t[2])], -1)

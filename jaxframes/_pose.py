@@ -215,25 +215,22 @@ def _rotate_back(R: jax.Array, x: jax.Array) -> jax.Array:
     return jnp.concatenate([matvec(R_t, x[:, :3]), matvec(R_t, x[:, 3:])], axis=-1)
 
 
+@jax.custom_jvp
 def _sum_points(terms: list[jax.Array]) -> tuple[jax.Array, ...]:
     """Sums of (B, N) arrays over their last axis, as one variadic reduction: one kernel, into
     which XLA fuses the terms' computation."""
-    return _variadic_sum(*terms)
-
-
-@jax.custom_jvp
-def _variadic_sum(*terms: jax.Array) -> tuple[jax.Array, ...]:
     zeros = tuple(jnp.zeros((), t.dtype) for t in terms)
     return jax.lax.reduce(
-        terms, zeros, lambda a, b: tuple(x + y for x, y in zip(a, b, strict=True)), (1,)
+        tuple(terms), zeros, lambda a, b: tuple(x + y for x, y in zip(a, b, strict=True)), (1,)
     )
 
 
-@_variadic_sum.defjvp
-def _variadic_sum_jvp(primals, tangents):
+@_sum_points.defjvp
+def _sum_points_jvp(primals, tangents):
     # A variadic reduction with a custom body has no transpose rule; the tangents' plain sums
     # do, so reverse mode works too.
-    return _variadic_sum(*primals), tuple(jnp.sum(t, axis=-1) for t in tangents)
+    ((terms,), (tangent_terms,)) = primals, tangents
+    return _sum_points(terms), tuple(jnp.sum(t, axis=-1) for t in tangent_terms)
 
 
 def _cholesky_solve(A: jax.Array, b: jax.Array) -> tuple[jax.Array, jax.Array]:
@@ -732,8 +729,8 @@ def _finish(options, inputs, T_out, iterations, status, history):
     # Every sum over the points in one reduction (each is a kernel of its own otherwise, two
     # on XLA CPU, and a single problem's latency is mostly the kernels' count): the cost,
     # the squared residuals, the usable points, the unmasked non-finite ones and those behind.
-    behind = jnp.where(in_front, 0, usable)
-    terms = [rho, squared, usable, mask.astype(usable.dtype) - usable, behind]
+    behind_points = jnp.where(in_front, 0, usable)
+    terms = [rho, squared, usable, mask.astype(usable.dtype) - usable, behind_points]
     cost, squared, count, bad_data, behind = _sum_points(terms)
     cost = 0.5 * cost
     rms = jnp.sqrt(squared / jnp.maximum(count, 1))
