@@ -103,17 +103,24 @@ class _Options(NamedTuple):
 
 
 class _Problem(NamedTuple):
-    """The data of a batch of problems, coordinates as separate (B, N) arrays."""
+    """The data of a batch of problems, the points' coordinates as (B, N) rows of one array.
+
+    One array, written by one kernel. XLA CPU's runtime hands kernels to its thread pool once
+    more than 8 are ready at a time, which for one problem on two cores cost 100-200 us per
+    call; six separate arrays are six kernels ready at once.
+    """
 
     K: jax.Array  # (B, 3, 3)
-    X: jax.Array  # (B, N) world points, one array per coordinate
-    Y: jax.Array
-    Z: jax.Array
-    u: jax.Array  # (B, N) observed pixels
-    v: jax.Array
-    weight: jax.Array  # (B, N) mask as 0/1
+    data: jax.Array  # (6, B, N): world X, Y, Z, observed u, v, mask as 0/1
     distortion: jax.Array | None  # (B, k)
     loss_scale: jax.Array  # (B,)
+
+    X = property(lambda self: self.data[0])
+    Y = property(lambda self: self.data[1])
+    Z = property(lambda self: self.data[2])
+    u = property(lambda self: self.data[3])
+    v = property(lambda self: self.data[4])
+    weight = property(lambda self: self.data[5])
 
 
 def _robust(s: jax.Array, loss: str, c: jax.Array) -> tuple[jax.Array, jax.Array]:
@@ -148,11 +155,9 @@ def _evaluate(problem: _Problem, R: jax.Array, t: jax.Array, options: _Options, 
       (B, N) terms `m_i rho_i` of twice the cost, in_front (B, N), and the (B, N) terms
       `m_i |r_i|^2`, for the caller to sum with its other sums.
     """
-    r = [[R[:, i, j][:, None] for j in range(3)] for i in range(3)]
     X, Y, Z = problem.X, problem.Y, problem.Z
-    qx = r[0][0] * X + r[0][1] * Y + r[0][2] * Z
-    qy = r[1][0] * X + r[1][1] * Y + r[1][2] * Z
-    qz = r[2][0] * X + r[2][1] * Y + r[2][2] * Z
+    q = R[:, :, 0:1] * X[:, None] + R[:, :, 1:2] * Y[:, None] + R[:, :, 2:3] * Z[:, None]
+    qx, qy, qz = q[:, 0], q[:, 1], q[:, 2]
     px, py, pz = qx + t[:, 0:1], qy + t[:, 1:2], qz + t[:, 2:3]
     dtype = X.dtype
     in_front = pz > eps(dtype) ** 0.5 * jnp.sqrt(px * px + py * py + pz * pz)
@@ -236,13 +241,16 @@ def _sum_points_jvp(primals, tangents):
 def _cholesky_solve(A: jax.Array, b: jax.Array) -> tuple[jax.Array, jax.Array]:
     """Solves `A x = b` for (B, n, n) symmetric positive definite `A`; `(x, ok)`.
 
-    LAPACK's Cholesky (`cho_factor`, `cho_solve`). Measured on XLA CPU for (1000, 6, 6),
+    LAPACK's Cholesky factorisation and two triangular solves. Measured on XLA CPU for (1000, 6, 6),
     float32, against a factorisation unrolled into element-wise operations: 0.1 s compile
     against 0.56 s, 14 us against 10-50 us for one system, 400 us against 64-94 us for 1000.
     A matrix that is not positive definite gives NaN, reported as `ok = False`.
     """
-    factor = jax.scipy.linalg.cho_factor(A, lower=True)
-    x = jax.scipy.linalg.cho_solve(factor, b[..., None])[..., 0]
+    # The factor's upper triangle is left as it was (`cholesky_p` without `lax.linalg`'s
+    # masking, a table that is a kernel of its own): the triangular solves never read it.
+    L = jax.lax.linalg.cholesky_p.bind(A)
+    solve = functools.partial(jax.lax.linalg.triangular_solve, left_side=True, lower=True)
+    x = solve(L, solve(L, b[..., None]), transpose_a=True)[..., 0]
     return x, jnp.all(jnp.isfinite(x), axis=-1)
 
 
@@ -313,8 +321,8 @@ def _solve(problem: _Problem, R0: jax.Array, t0: jax.Array, options: _Options):
         jnp.full(batch + (options.max_iterations,), jnp.nan, dtype),
     )
 
-    def running(state):
-        return jnp.any(state.status == 0)
+    def running(carry):
+        return jnp.any(_unpack(carry).status == 0)
 
     def step(state):
         active = state.status == 0
@@ -341,11 +349,11 @@ def _solve(problem: _Problem, R0: jax.Array, t0: jax.Array, options: _Options):
         # so that unobservable directions stay damped, then delta = D^T delta' (D = diag(R, R)
         # is orthogonal: |delta| = |delta'|). Rotating the 6-vector back instead of H' spares
         # the 6x6 products (kernels that dominate a single problem's latency).
-        diagonal = jnp.diagonal(H, axis1=-2, axis2=-1)
+        diagonal = H.reshape(-1, 36)[:, ::7]
         floor = eps(dtype) * jnp.max(diagonal, axis=-1, keepdims=True)
-        eye = jnp.eye(6, dtype=dtype)
         scaling = damping[:, None] * jnp.maximum(diagonal, floor)
-        damped = H + scaling[:, :, None] * eye[None]
+        on_diagonal = jnp.concatenate([scaling[:, :, None], jnp.zeros_like(H)], axis=-1)
+        damped = H + on_diagonal.reshape(-1, 42)[:, :36].reshape(H.shape)
         delta_rotated, solved = _cholesky_solve(damped, -g)
         # The decrease the damped Gauss-Newton model predicts for the step: with
         # (H' + S) d = -g', -(g'.d + d.H'.d / 2) = (d.S.d - g'.d) / 2.
@@ -406,8 +414,40 @@ def _solve(problem: _Problem, R0: jax.Array, t0: jax.Array, options: _Options):
         new = _State(R, t, cost, H, g, R_try, t_try, step_try, damping, iteration, status, history)
         return jax.tree_util.tree_map(lambda a, b: pick(a, b, active), new, state)
 
-    state = jax.lax.while_loop(running, step, state)
+    state = _unpack(jax.lax.while_loop(running, lambda c: _pack(step(_unpack(c))), _pack(state)))
     return state.R, state.t, state.iteration, state.status, state.history
+
+
+def _pack(state: _State) -> tuple[jax.Array, ...]:
+    """The loop's carry: `_State` in six arrays. On XLA CPU each loop-carried array is a
+    kernel to initialise and often one to copy in every iteration, ready all at once (see
+    `_Problem`)."""
+    return (
+        jnp.concatenate([state.R, state.t[:, :, None]], axis=-1),
+        jnp.concatenate([state.R_try, state.t_try[:, :, None]], axis=-1),
+        jnp.concatenate([state.H, state.g[:, :, None]], axis=-1),
+        jnp.stack([state.cost, state.step_try, state.damping], axis=-1),
+        jnp.stack([state.iteration, state.status], axis=-1),
+        state.history,
+    )
+
+
+def _unpack(carry: tuple[jax.Array, ...]) -> _State:
+    pose, pose_try, normal, scalars, counters, history = carry
+    return _State(
+        pose[:, :, :3],
+        pose[:, :, 3],
+        scalars[:, 0],
+        normal[:, :, :6],
+        normal[:, :, 6],
+        pose_try[:, :, :3],
+        pose_try[:, :, 3],
+        scalars[:, 1],
+        scalars[:, 2],
+        counters[:, 0],
+        counters[:, 1],
+        history,
+    )
 
 
 def refine(
@@ -647,21 +687,13 @@ _refine_cpu = jax.jit(
 
 
 def _problem(K, P, uv, mask, dist, loss_scale) -> _Problem:
-    finite = jnp.all(jnp.isfinite(P), axis=-1) & jnp.all(jnp.isfinite(uv), axis=-1)
-    use = mask & finite
-    clean = lambda a: jnp.where(use[..., None], a, 0.0)  # noqa: E731
-    P, uv = clean(P), clean(uv)
-    return _Problem(
-        K,
-        P[..., 0],
-        P[..., 1],
-        P[..., 2],
-        uv[..., 0],
-        uv[..., 1],
-        use.astype(P.dtype),
-        dist,
-        loss_scale,
-    )
+    coordinates = [P[..., 0], P[..., 1], P[..., 2], uv[..., 0], uv[..., 1]]
+    # Element-wise (a reduction over the 3 or 2 coordinates would be kernels of their own).
+    use = functools.reduce(jnp.logical_and, [jnp.isfinite(c) for c in coordinates], mask)
+    data = jnp.stack([jnp.where(use, c, 0.0) for c in coordinates] + [use.astype(P.dtype)])
+    # Materialised as one array and read as such: XLA would otherwise split it into its rows
+    # in the loop, or recompute it from the interleaved inputs in each later pass.
+    return _Problem(K, jax.lax.optimization_barrier(data), dist, loss_scale)
 
 
 @functools.partial(jax.custom_vjp, nondiff_argnums=(0,))
