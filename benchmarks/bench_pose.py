@@ -20,6 +20,7 @@ machine; the ratios are medians over the rounds, with their range.
     python benchmarks/bench_pose.py              # 1000 problems per set
     python benchmarks/bench_pose.py --problems 200 --quick
     python benchmarks/bench_pose.py --cores 1   # pinned to one core, as OpenCV's loop runs
+    python benchmarks/bench_pose.py --sync-dispatch   # each call on the calling thread
 
 Results: `benchmarks/results/pose.json` and a markdown summary on stdout.
 """
@@ -53,6 +54,11 @@ import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
 jax.config.update("jax_enable_x64", True)  # float32 runs pass float32 arrays explicitly
+# `--sync-dispatch`: JAX's CPU client then runs each call on the calling thread (it must be set
+# before the client exists). By default it hands every program of more than 1000 flops to a
+# worker thread and the caller waits for it.
+if "--sync-dispatch" in sys.argv:
+    jax.config.update("jax_cpu_enable_async_dispatch", False)
 
 from _timing import median_seconds  # noqa: E402
 
@@ -287,8 +293,15 @@ def main():
         help="run on this many cores (OpenCV's refinement is single-threaded; XLA's thread "
         "pool costs small problems more than it gains)",
     )
+    parser.add_argument(
+        "--sync-dispatch",
+        action="store_true",
+        help="jax_cpu_enable_async_dispatch=False: each call runs on the calling thread (for "
+        "latency; set before JAX's CPU client starts)",
+    )
     args = parser.parse_args()
-    print(f"cores: {len(os.sched_getaffinity(0))} of {os.cpu_count()}")
+    dispatch = "synchronous" if args.sync_dispatch else "asynchronous (JAX's default)"
+    print(f"cores: {len(os.sched_getaffinity(0))} of {os.cpu_count()}; CPU dispatch: {dispatch}")
     rounds = 3 if args.quick else 7
     rng = np.random.default_rng(0)
     reports = [
@@ -296,8 +309,9 @@ def main():
         run_set("hard (30 deg, 30%)", make_problems(rng, args.problems, 30.0, 0.30), rounds),
     ]
     args.out.mkdir(parents=True, exist_ok=True)
-    name = "pose.json" if args.cores is None else f"pose_cores{args.cores}.json"
-    (args.out / name).write_text(json.dumps(reports, indent=1))
+    name = "pose" + ("" if args.cores is None else f"_cores{args.cores}")
+    name += "_sync" if args.sync_dispatch else ""
+    (args.out / f"{name}.json").write_text(json.dumps(reports, indent=1))
 
 
 if __name__ == "__main__":

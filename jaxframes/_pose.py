@@ -28,7 +28,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax.typing import ArrayLike
 
-from . import _se3
+from . import _se3, _so3
 from ._camera import _distort_with_jacobian, _distortion_arg
 from ._frames import _assemble
 from ._matrix import matmul, matvec, transpose
@@ -359,9 +359,7 @@ def _solve(problem: _Problem, R0: jax.Array, t0: jax.Array, options: _Options):
         # (H' + S) d = -g', -(g'.d + d.H'.d / 2) = (d.S.d - g'.d) / 2.
         predicted = 0.5 * jnp.sum(delta_rotated * (scaling * delta_rotated - g), axis=-1)
         delta = _rotate_back(R, delta_rotated)
-        T_step = _se3.exp(delta)
-        R_try = matmul(R, T_step[:, :3, :3])
-        t_try = matvec(R, T_step[:, :3, 3]) + t
+        R_try, t_try = _retract(R, t, delta)
 
         iteration = state.iteration + 1
         # The step criterion applies to the step just evaluated and to the one just proposed.
@@ -416,6 +414,20 @@ def _solve(problem: _Problem, R0: jax.Array, t0: jax.Array, options: _Options):
 
     state = _unpack(jax.lax.while_loop(running, lambda c: _pack(step(_unpack(c))), _pack(state)))
     return state.R, state.t, state.iteration, state.status, state.history
+
+
+def _retract(R: jax.Array, t: jax.Array, delta: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """`[R, t] @ se3.exp(delta)` for (B, 3, 3) `R`, (B, 3) `t`, (B, 6) `delta = (v, omega)`.
+
+    Row by row, without forming `exp(omega)`: row i of `R exp(omega)` is `exp(-omega) R_i`
+    (Rodrigues applied to a vector); the translation is `R V v + t` with `V` the left
+    Jacobian. The matrix would take an identity table, a kernel of its own on XLA CPU.
+    """
+    v, omega = delta[:, :3], delta[:, 3:]
+    a, b, c = _so3._coefficients(omega, "abc")
+    diagonal = 1 - b * _so3._squared_angle(omega)
+    rows = _so3._combine_apply(-omega[:, None, :], diagonal[:, None], a[:, None], b[:, None], R)
+    return rows, matvec(R, _so3._combine_apply(omega, a, b, c, v)) + t
 
 
 def _pack(state: _State) -> tuple[jax.Array, ...]:

@@ -150,25 +150,15 @@ def _combine(phi: jax.Array, diagonal: jax.Array, skew: jax.Array, outer: jax.Ar
     """`diagonal * I + skew * hat(phi) + outer * phi phi^T`, element-wise.
 
     Every SO(3) closed form here is of this shape, since `hat(phi)^2 = phi phi^T - |phi|^2 I`.
-    The coefficient arrays have a trailing unit axis. Built entry by entry: an identity
-    matrix would be a table of its own, a separate kernel on XLA CPU.
+    The coefficient arrays have a trailing unit axis.
     """
-    p = [phi[..., i] for i in range(3)]
-    d, s, o = diagonal[..., 0], skew[..., 0], outer[..., 0]
-    # hat(phi)[i][j] = sign * p[m] off the diagonal, with (i, j, m) a permutation of (0, 1, 2).
-    rows = []
-    for i in range(3):
-        row = []
-        for j in range(3):
-            entry = o * p[i] * p[j]
-            if i == j:
-                row.append(d + entry)
-            else:
-                m = 3 - i - j
-                sign = 1 if (j - i) % 3 == 2 else -1
-                row.append(entry + sign * s * p[m])
-        rows.append(jnp.stack(row, axis=-1))
-    return jnp.stack(rows, axis=-2)
+    k = hat(phi)
+    eye = eye_like(k)
+    return (
+        diagonal[..., None] * eye
+        + skew[..., None] * k
+        + outer[..., None] * (phi[..., :, None] * phi[..., None, :])
+    )
 
 
 def _combine_apply(

@@ -281,6 +281,36 @@ def test_refine_predicted_decrease_saves_an_evaluation(scene, refined):
 
 
 @pytest.mark.parametrize("dtype", [np.float64, np.float32])
+def test_retract_matches_matrix_exponential(dtype):
+    """The LM step `[R, t] @ exp(delta)`, formed row by row, against scipy's expm of the twist,
+    at angles 0, tiny, small, 1 rad, near pi and pi, with a huge translation step."""
+    from scipy.linalg import expm
+
+    rng = np.random.default_rng(3)
+    angles = np.array([0.0, 1e-9, 1e-3, 1.0, np.pi - 1e-3, np.pi])
+    axes = rng.normal(size=(angles.size, 3))
+    omega = axes / np.linalg.norm(axes, axis=-1, keepdims=True) * angles[:, None]
+    v = rng.normal(size=(angles.size, 3)) * np.array([1.0, 1.0, 1.0, 1.0, 1.0, 1e6])[:, None]
+    T0 = np.asarray(rigid_frames(rng, angles.size))
+    expected = []
+    for w, u, T in zip(omega, v, T0, strict=True):
+        twist = np.zeros((4, 4))
+        twist[:3, :3] = np.array([[0, -w[2], w[1]], [w[2], 0, -w[0]], [-w[1], w[0], 0]])
+        twist[:3, 3] = u
+        expected.append(T @ expm(twist))
+    expected = np.stack(expected)
+    delta = jnp.asarray(np.concatenate([v, omega], axis=-1), dtype)
+    R, t = pose_impl._retract(
+        jnp.asarray(T0[:, :3, :3], dtype), jnp.asarray(T0[:, :3, 3], dtype), delta
+    )
+    assert R.dtype == dtype and t.dtype == dtype
+    tol = 1e-12 if dtype == np.float64 else 2e-6
+    assert_close(R, expected[:, :3, :3], atol=tol)
+    scale = 1 + np.abs(v).max(axis=-1, keepdims=True)
+    assert_close(np.asarray(t) / scale, expected[:, :3, 3] / scale, atol=tol)
+
+
+@pytest.mark.parametrize("dtype", [np.float64, np.float32])
 def test_refine_called_directly(scene, refined, dtype):
     """Called outside a trace, refine compiles with CPU_COMPILER_OPTIONS (reassociated sums):
     the same accuracy against OpenCV as the jitted call above, and the same poses; as does a
