@@ -491,7 +491,11 @@ def refine(
 
     `refine` jits itself. Called outside a trace on CPU, it compiles with
     `CPU_COMPILER_OPTIONS` (about 2x faster batched); inside a `jax.jit` of your own, pass
-    them there: `jax.jit(f, compiler_options=jaxframes.pose.CPU_COMPILER_OPTIONS)`.
+    them there: `jax.jit(f, compiler_options=jaxframes.pose.CPU_COMPILER_OPTIONS)`. For the
+    latency of one small problem at a time on CPU, turn JAX's asynchronous dispatch off at
+    the start of the program (`jax.config.update("jax_cpu_enable_async_dispatch", False)`):
+    JAX otherwise runs each call on a worker thread and waits for it (about 130 us on two
+    cores, for a refinement that itself takes about 60 us).
 
     Args:
       K: (..., 3, 3) intrinsics, pixels.
