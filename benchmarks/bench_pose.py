@@ -60,6 +60,7 @@ jax.config.update("jax_enable_x64", True)  # float32 runs pass float32 arrays ex
 if "--sync-dispatch" in sys.argv:
     jax.config.update("jax_cpu_enable_async_dispatch", False)
 
+from _hlo import ready_at_most  # noqa: E402
 from _timing import median_seconds  # noqa: E402
 
 import jaxframes as jf  # noqa: E402
@@ -234,7 +235,7 @@ def run_set(name, problems, rounds):
     cv_rms = rms_of(cv_lm, *args)
     cv_single_us = float(np.median(cv_singles) * 1e6)
     report = {"set": name, "rows": rows, "opencv_single_us": cv_single_us, "rounds": rounds}
-    for solver, (result, _, _, compile_s, *_) in ours.items():
+    for solver, (result, _, _, compile_s, single, *_) in ours.items():
         T = np.asarray(result.T_cam_world, dtype=np.float64)
         batch_s = float(np.median(seconds[solver]["batched"]))
         row, rms = summarize(solver, T, problems, optimum, batch_s)
@@ -244,6 +245,8 @@ def run_set(name, problems, rounds):
         row["single_latency_us"] = float(np.median(seconds[solver]["latency"])) * 1e6
         row["direct_latency_us"] = float(np.median(seconds[solver]["latency_direct"])) * 1e6
         row["rms_minus_opencv_p95"] = float(np.percentile(rms - cv_rms, 95))
+        # XLA CPU runs a program on the calling thread while at most 8 kernels are ready.
+        row["single_kernels_ready"] = ready_at_most(single.as_text())
         for kind in ("batched", "latency", "latency_direct"):
             values = ratios[solver][kind]
             row[f"{kind}_ratio_median"] = float(np.median(values))
@@ -279,6 +282,12 @@ def print_rows(rows, cv_single_us, rounds):
                 f"({l0:.2f}-{l1:.2f}x), called directly (its own jit, Python checks included) "
                 f"{r['latency_direct_ratio_median']:.2f}x; compile {r['compile_s']:.2f} s; "
                 f"RMS - OpenCV RMS p95 {r['rms_minus_opencv_p95']:.1e} px"
+            )
+            parts = ", ".join(f"{role} {n}" for role, n, _ in r["single_kernels_ready"])
+            widest = max(w for *_, w in r["single_kernels_ready"])
+            print(
+                f"  single-problem program: kernels {parts}; at most {widest} ready at once "
+                "(XLA CPU hands them to its thread pool above 8)"
             )
 
 
