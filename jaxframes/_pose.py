@@ -349,6 +349,9 @@ def _solve(problem: _Problem, R0: jax.Array, t0: jax.Array, options: _Options):
         # so that unobservable directions stay damped, then delta = D^T delta' (D = diag(R, R)
         # is orthogonal: |delta| = |delta'|). Rotating the 6-vector back instead of H' spares
         # the 6x6 products (kernels that dominate a single problem's latency).
+        # The diagonal read and written through the flattened matrix, whose diagonal entries
+        # are every 7th: `jnp.diagonal` and an identity matrix are tables XLA CPU hoists out
+        # of the loop as kernels of their own (see `_Problem`).
         diagonal = H.reshape(-1, 36)[:, ::7]
         floor = eps(dtype) * jnp.max(diagonal, axis=-1, keepdims=True)
         scaling = damping[:, None] * jnp.maximum(diagonal, floor)

@@ -25,6 +25,7 @@ import numpy as np
 import optax
 import pytest
 from _samples import assert_close, assert_finite, rigid_frames, rodrigues
+from scipy.linalg import expm
 from scipy.optimize import least_squares
 from scipy.spatial.transform import Rotation
 
@@ -284,8 +285,6 @@ def test_refine_predicted_decrease_saves_an_evaluation(scene, refined):
 def test_retract_matches_matrix_exponential(dtype):
     """The LM step `[R, t] @ exp(delta)`, formed row by row, against scipy's expm of the twist,
     at angles 0, tiny, small, 1 rad, near pi and pi, with a huge translation step."""
-    from scipy.linalg import expm
-
     rng = np.random.default_rng(3)
     angles = np.array([0.0, 1e-9, 1e-3, 1.0, np.pi - 1e-3, np.pi])
     axes = rng.normal(size=(angles.size, 3))
