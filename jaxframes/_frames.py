@@ -13,8 +13,9 @@ All products are element-wise formulas (see `_matrix`), which XLA fuses into one
 
 from __future__ import annotations
 
+import functools
 import operator
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 
 import jax
 import jax.numpy as jnp
@@ -22,7 +23,16 @@ import numpy as np
 from jax.typing import ArrayLike, DTypeLike
 
 from . import _checking
-from ._matrix import adjugate3_entries, det3, det3_pivoted, eye_like, matmul, matvec, transpose
+from ._matrix import (
+    adjugate3_entries,
+    det3,
+    det3_pivoted,
+    eye_like,
+    matmul,
+    matvec,
+    stack_by_select,
+    transpose,
+)
 from ._numerics import eps
 from ._so3 import project
 from ._validation import align_batch, as_float_arrays, check_trailing_shape
@@ -267,21 +277,20 @@ def _inverse_scalars(m: list[list[jax.Array]]) -> list[jax.Array]:
     return inv_scale + [inv_det]
 
 
-def _general_inverse(T: jax.Array, where: str, name: str = "T") -> tuple[jax.Array, jax.Array]:
-    """`(T^-1, singular)`, with finite garbage in `T^-1` where `singular`.
+def _inverse_scalars_of(T: jax.Array, where: str, name: str, stack: Callable):
+    """The first pass of the general inverse: `(m, t, inv_scale, inv_det, singular)`, the
+    entries of the frames' M and t, the scalars of `_inverse_scalars` (`inv_det` zero where
+    `singular`).
 
-    Callers finish their arithmetic on it and then put NaN where `singular` (`_nan_where`):
-    the double-where pattern, so that derivatives stay finite (zero for singular frames, no
-    NaN leaking through `0 * NaN` into the gradients of masked losses).
-
-    Two passes: the per-frame scalars (`_inverse_scalars`) into one small (..., 4) array, then
-    every entry from the frame and that array. XLA CPU fuses each pass into one kernel; in one
-    pass it re-evaluated the determinant and the singularity test for every output entry, or
-    split the work into 11 kernels (measured 1e6 float32: 64-86 ns per frame against 112-141).
+    Written to memory as one small (..., 4) array, put together by `stack`, before any entry
+    of the inverse is formed: in one pass XLA CPU re-evaluated the determinant and the
+    singularity test for every output entry, or split the work into 11 kernels (measured 1e6
+    float32: 64-86 ns per frame against 112-141). Which `stack` is faster depends on the
+    consumer (see `invert` and `_general_inverse`).
     """
     m = [[T[..., i, j] for j in range(3)] for i in range(3)]
     t = [T[..., i, 3] for i in range(3)]
-    scalars = jax.lax.optimization_barrier(jnp.stack(_inverse_scalars(m), axis=-1))
+    scalars = jax.lax.optimization_barrier(stack(_inverse_scalars(m)))
     # Each scalar sliced out once: XLA CPU fused a second slice of the same entry into a
     # kernel of its own that recomputed it (4 kernels instead of 2, 1.2x the time).
     *inv_scale, inv_det = (scalars[..., k] for k in range(4))
@@ -289,7 +298,24 @@ def _general_inverse(T: jax.Array, where: str, name: str = "T") -> tuple[jax.Arr
     if _checking._enabled():  # the determinant only for the message
         numerator, pivot = det3_pivoted(m)
         _checking.invertible(singular, numerator / jnp.where(pivot == 0, 1, pivot), where, name)
-    inv_det = jnp.where(singular, 0, inv_det)
+    return m, t, inv_scale, jnp.where(singular, 0, inv_det), singular
+
+
+def _general_inverse(T: jax.Array, where: str, name: str = "T") -> tuple[jax.Array, jax.Array]:
+    """`(T^-1, singular)`, with finite garbage in `T^-1` where `singular`, for callers that go
+    on computing with `T^-1` (`invert` itself uses `_inverse_from_scalars`).
+
+    Callers finish their arithmetic on it and then put NaN where `singular` (`_nan_where`):
+    the double-where pattern, so that derivatives stay finite (zero for singular frames, no
+    NaN leaking through `0 * NaN` into the gradients of masked losses).
+
+    The entries are stacked: a consumer that reads single entries (`compose`, `apply`) then
+    gets each one's own formula. Through `_inverse_from_scalars` every read evaluated the
+    select chain (measured 4e6 float32: `relative` 3.5x, `to_local` 1.6x slower).
+    """
+    # With stack_by_select here `relative` was 2.5x and `to_local` 1.3x slower (4e6 float32).
+    stack = functools.partial(jnp.stack, axis=-1)
+    m, t, inv_scale, inv_det, singular = _inverse_scalars_of(T, where, name, stack)
     # M^-1 = D^-1 adj(M D^-1) / det(M D^-1): row i carries 1 / s_i.
     adj = adjugate3_entries(_scale_columns(m, inv_scale))
     M_inv = [[adj[i][j] * (inv_det * inv_scale[i]) for j in range(3)] for i in range(3)]
@@ -299,6 +325,38 @@ def _general_inverse(T: jax.Array, where: str, name: str = "T") -> tuple[jax.Arr
     ]
     last = jnp.broadcast_to(jnp.asarray([0, 0, 0, 1], T.dtype), T.shape[:-2] + (1, 4))
     return jnp.concatenate([jnp.stack(rows, axis=-2), last], axis=-2), singular
+
+
+def _inverse_from_scalars(m, t, inv_scale, inv_det, shape) -> jax.Array:
+    """`[[M^-1, -M^-1 t], [0, 1]]` (`shape`, (..., 4, 4)) from the entries of M and t and the
+    scalars of `_inverse_scalars`: `M^-1 = D^-1 adj(M D^-1) / det(M D^-1)`.
+
+    Row i of `adj(M D^-1)` is the cross product of the scaled columns i + 1 and i + 2, so every
+    entry is one formula of the columns picked by its row index. Written so (selects on the
+    row and column index, no concatenation), XLA CPU computes the whole (..., 4, 4) result in
+    one vectorised loop; stacking the twelve entries made it one loop per row, each rereading
+    the frames (measured 1e6-1e7 float32: 20-30 % less time for the whole inverse).
+    """
+    row = jax.lax.broadcasted_iota(jnp.int32, shape, len(shape) - 2)
+    col = jax.lax.broadcasted_iota(jnp.int32, shape, len(shape) - 1)
+    e = lambda x: x[..., None, None]  # noqa: E731  (...) -> (..., 1, 1)
+
+    def by_row(values):  # values[i] for rows i = 0, 1, 2
+        return jnp.where(row == 0, values[0], jnp.where(row == 1, values[1], values[2]))
+
+    md = [[e(m[i][j] * inv_scale[j]) for j in range(3)] for i in range(3)]
+    a = [by_row([md[i][1], md[i][2], md[i][0]]) for i in range(3)]  # column row + 1
+    b = [by_row([md[i][2], md[i][0], md[i][1]]) for i in range(3)]  # column row + 2
+    factor = by_row([e(inv_det * s) for s in inv_scale])
+    M_inv = [
+        (a[(j + 1) % 3] * b[(j + 2) % 3] - a[(j + 2) % 3] * b[(j + 1) % 3]) * factor
+        for j in range(3)
+    ]
+    t_inv = -(M_inv[0] * e(t[0]) + M_inv[1] * e(t[1]) + M_inv[2] * e(t[2]))
+    top = jnp.where(
+        col == 0, M_inv[0], jnp.where(col == 1, M_inv[1], jnp.where(col == 2, M_inv[2], t_inv))
+    )
+    return jnp.where(row == 3, (col == 3).astype(top.dtype), top)
 
 
 def _nan_where(singular: jax.Array, x: jax.Array, kind: str) -> jax.Array:
@@ -329,8 +387,9 @@ def invert(T: ArrayLike) -> jax.Array:
     Returns:
       (..., 4, 4) frames `T_b_a`.
     """
-    T_inv, singular = _general_inverse(_frame_arg(T), "invert")
-    return _nan_where(singular, T_inv, "frames")
+    T = _frame_arg(T)
+    m, t, inv_scale, inv_det, singular = _inverse_scalars_of(T, "invert", "T", stack_by_select)
+    return _nan_where(singular, _inverse_from_scalars(m, t, inv_scale, inv_det, T.shape), "frames")
 
 
 def invert_rigid(T: ArrayLike) -> jax.Array:

@@ -8,6 +8,8 @@ These helpers spell it out. Shapes broadcast over leading axes only after
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import jax
 import jax.numpy as jnp
 
@@ -18,6 +20,7 @@ __all__ = [
     "transpose",
     "det3",
     "adjugate3",
+    "stack_by_select",
     "adjugate3_entries",
     "det3_pivoted",
     "cross",
@@ -58,6 +61,21 @@ def dot(x: jax.Array, y: jax.Array) -> jax.Array:
     out = x[..., 0] * y[..., 0]
     for k in range(1, x.shape[-1]):
         out = out + x[..., k] * y[..., k]
+    return out
+
+
+def stack_by_select(entries: Sequence[jax.Array]) -> jax.Array:
+    """`jnp.stack(entries, axis=-1)` of arrays of one shape, written as a chain of selects on
+    the new axis' index.
+
+    XLA CPU writes a fused concatenate with one loop per operand, each of which rereads the
+    fusion's inputs from memory; the selects are one vectorised loop that evaluates every entry
+    at each position. That pays where the inputs are large and the entries cheap to recompute.
+    """
+    index = jax.lax.broadcasted_iota(jnp.int32, entries[0].shape + (len(entries),), entries[0].ndim)
+    out = entries[-1][..., None]
+    for k in range(len(entries) - 2, -1, -1):
+        out = jnp.where(index == k, entries[k][..., None], out)
     return out
 
 
