@@ -12,7 +12,8 @@ import jax.numpy as jnp
 from jax.typing import ArrayLike
 
 from . import _checking
-from ._matrix import cross, dot
+from ._matrix import cross, dot, stack_by_select
+from ._numerics import rsqrt
 from ._validation import align_batch, as_float_arrays, check_trailing_shape
 
 __all__ = [
@@ -204,12 +205,11 @@ def from_matrix(R: ArrayLike) -> jax.Array:
     (R,) = as_float_arrays(R=R)
     check_trailing_shape(R, "R", (3, 3))
     choose, pivots, candidates, signs = _shepperd_cases(R)
-    # The choice made on whole (..., 4) stacks, each flipped to w >= 0 first: XLA CPU then
-    # evaluates one fused pass. Choosing per component, or flipping by the chosen w afterwards,
-    # re-evaluates the choice for every output component (measured: 2x slower).
-    stacks = [jnp.stack(c, axis=-1) * s[..., None] for c, s in zip(candidates, signs, strict=True)]
-    pivot = choose(pivots)  # >= 1 for any rotation matrix: the square root is safe
-    return choose(stacks, lambda c: c[..., None]) * (0.5 / jnp.sqrt(pivot))[..., None]
+    # One fused pass over memory: every component is a cheap formula of R (no square root or
+    # division, which XLA CPU computes in a pass of their own, and no concatenation, which it
+    # writes in one pass per component): measured 1e5-1e6 float32, 1.7-2x faster.
+    factor = choose(signs) * (0.5 * rsqrt(choose(pivots)))  # pivot >= 1 for any rotation
+    return stack_by_select([choose([c[k] for c in candidates]) * factor for k in range(4)])
 
 
 def _shepperd_cases(R: jax.Array):
