@@ -13,7 +13,6 @@ All products are element-wise formulas (see `_matrix`), which XLA fuses into one
 
 from __future__ import annotations
 
-import functools
 import operator
 from collections.abc import Callable, Sequence
 
@@ -238,9 +237,11 @@ def _scale_columns(m: list[list[jax.Array]], factors: list[jax.Array]) -> list[l
     return [[m[i][j] * factors[j] for j in range(3)] for i in range(3)]
 
 
-def _inverse_scalars(m: list[list[jax.Array]]) -> list[jax.Array]:
+def _inverse_scalars(m: list[list[jax.Array]]) -> tuple[list[jax.Array], list[jax.Array]]:
     """The per-frame numbers of the inverse of 3x3 blocks given as entries `m[i][j]` (...):
-    `[1 / s_0, 1 / s_1, 1 / s_2, 1 / det(M D^-1)]`, the last NaN where the block is singular.
+    `[1 / s_0, 1 / s_1, 1 / s_2, 1 / det(M D^-1)]`, the last NaN where the block is singular,
+    as numerators and denominators, `[1 / s_0, 1 / s_1, 1 / s_2, pivot]` and `[1, 1, 1,
+    numerator]` (`det3_pivoted`), for the caller to divide once they are stacked.
 
     `D = diag(s)` divides every column by a power of two (exact) so that its largest entry is in
     [1, 2) (below 4 at the top of the range): `M^-1 = D^-1 (M D^-1)^-1`. Nothing can then
@@ -273,8 +274,22 @@ def _inverse_scalars(m: list[list[jax.Array]]) -> list[jax.Array]:
         & (adj_sq > threshold_sq * m_sq * m_sq)
     )
     # The division never sees a zero determinant (the first where of a double where).
-    inv_det = jnp.where(singular, jnp.nan, pivot / jnp.where(singular, 1, numerator))
-    return inv_scale + [inv_det]
+    one = jnp.ones_like(pivot)
+    return (
+        inv_scale + [jnp.where(singular, jnp.nan, pivot)],
+        [one, one, one, jnp.where(singular, one, numerator)],
+    )
+
+
+def _divide_then_stack(numerators: list[jax.Array], denominators: list[jax.Array]) -> jax.Array:
+    return jnp.stack([n / d for n, d in zip(numerators, denominators, strict=True)], axis=-1)
+
+
+def _stack_then_divide(numerators: list[jax.Array], denominators: list[jax.Array]) -> jax.Array:
+    """The quotients stacked for `invert`: selects (`stack_by_select`) and one division per
+    entry. XLA CPU does not duplicate a per-frame division into a stack's entries and computed
+    it in a pass of its own (3 kernels instead of 2, measured 4e6 float32: 1.1x the time)."""
+    return stack_by_select(numerators) / stack_by_select(denominators)
 
 
 def _inverse_scalars_of(T: jax.Array, where: str, name: str, stack: Callable):
@@ -282,15 +297,16 @@ def _inverse_scalars_of(T: jax.Array, where: str, name: str, stack: Callable):
     entries of the frames' M and t, the scalars of `_inverse_scalars` (`inv_det` zero where
     `singular`).
 
-    Written to memory as one small (..., 4) array, put together by `stack`, before any entry
-    of the inverse is formed: in one pass XLA CPU re-evaluated the determinant and the
-    singularity test for every output entry, or split the work into 11 kernels (measured 1e6
-    float32: 64-86 ns per frame against 112-141). Which `stack` is faster depends on the
-    consumer (see `invert` and `_general_inverse`).
+    Written to memory as one small (..., 4) array, put together by `stack` from the numerators
+    and denominators of `_inverse_scalars`, before any entry of the inverse is formed: in one
+    pass XLA CPU re-evaluated the determinant and the singularity test for every output entry,
+    or split the work into 11 kernels (measured 1e6 float32: 64-86 ns per frame against
+    112-141). Which `stack` is faster depends on the consumer (see `invert` and
+    `_general_inverse`).
     """
     m = [[T[..., i, j] for j in range(3)] for i in range(3)]
     t = [T[..., i, 3] for i in range(3)]
-    scalars = jax.lax.optimization_barrier(stack(_inverse_scalars(m)))
+    scalars = jax.lax.optimization_barrier(stack(*_inverse_scalars(m)))
     # Each scalar sliced out once: XLA CPU fused a second slice of the same entry into a
     # kernel of its own that recomputed it (4 kernels instead of 2, 1.2x the time).
     *inv_scale, inv_det = (scalars[..., k] for k in range(4))
@@ -313,9 +329,9 @@ def _general_inverse(T: jax.Array, where: str, name: str = "T") -> tuple[jax.Arr
     gets each one's own formula. Through `_inverse_from_scalars` every read evaluated the
     select chain (measured 4e6 float32: `relative` 3.5x, `to_local` 1.6x slower).
     """
-    # With stack_by_select here `relative` was 2.5x and `to_local` 1.3x slower (4e6 float32).
-    stack = functools.partial(jnp.stack, axis=-1)
-    m, t, inv_scale, inv_det, singular = _inverse_scalars_of(T, where, name, stack)
+    # With _stack_then_divide `relative` was 1.3-2.5x and `to_local` 1.3-1.4x slower (4e6
+    # float32).
+    m, t, inv_scale, inv_det, singular = _inverse_scalars_of(T, where, name, _divide_then_stack)
     # M^-1 = D^-1 adj(M D^-1) / det(M D^-1): row i carries 1 / s_i.
     adj = adjugate3_entries(_scale_columns(m, inv_scale))
     M_inv = [[adj[i][j] * (inv_det * inv_scale[i]) for j in range(3)] for i in range(3)]
@@ -388,7 +404,7 @@ def invert(T: ArrayLike) -> jax.Array:
       (..., 4, 4) frames `T_b_a`.
     """
     T = _frame_arg(T)
-    m, t, inv_scale, inv_det, singular = _inverse_scalars_of(T, "invert", "T", stack_by_select)
+    m, t, inv_scale, inv_det, singular = _inverse_scalars_of(T, "invert", "T", _stack_then_divide)
     return _nan_where(singular, _inverse_from_scalars(m, t, inv_scale, inv_det, T.shape), "frames")
 
 
