@@ -351,7 +351,7 @@ def _inverse_from_scalars(m, t, inv_scale, inv_det, shape) -> jax.Array:
     entry is one formula of the columns picked by its row index. Written so (selects on the
     row and column index, no concatenation), XLA CPU computes the whole (..., 4, 4) result in
     one vectorised loop; stacking the twelve entries made it one loop per row, each rereading
-    the frames (measured 1e6-1e7 float32: 20-30 % less time for the whole inverse).
+    the frames (`bench_ops.py` at 1e5-1e7 float32: 30-35 % less time for the whole inverse).
     """
     row = jax.lax.broadcasted_iota(jnp.int32, shape, len(shape) - 2)
     col = jax.lax.broadcasted_iota(jnp.int32, shape, len(shape) - 1)

@@ -130,8 +130,8 @@ def rsqrt(x: jax.Array) -> jax.Array:
     exponent bits (see `_RSQRT_MAGIC`), then Newton steps `y <- y + y (1 - x y^2) / 2`, each of
     which takes the relative error `e` to about `1.5 e^2`: three steps in float32 and four in
     float64 bring 3.5e-2 below the rounding error. Within 1.3 ulp of the exact value over the
-    whole normal range (`1 / jnp.sqrt(x)` rounds twice: within 1 ulp), tested against float64
-    and long double references. The derivative is `-y^3 / 2`.
+    whole normal range (`1 / jnp.sqrt(x)` rounds twice: within 1 ulp), tested against mpmath.
+    The derivative is `-y^3 / 2`.
     """
     int_dtype = jnp.dtype(f"int{8 * x.dtype.itemsize}")
     bits = jax.lax.bitcast_convert_type(x, int_dtype)
