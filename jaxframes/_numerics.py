@@ -15,7 +15,7 @@ from decimal import Decimal, localcontext
 import jax
 import jax.numpy as jnp
 
-__all__ = ["eps", "small_angle_threshold", "safe_norm", "horner", "sincos", "rsqrt"]
+__all__ = ["eps", "small_angle_threshold", "safe_norm", "horner", "sincos"]
 
 
 def eps(dtype) -> float:
@@ -111,41 +111,3 @@ def sincos(x: jax.Array) -> tuple[jax.Array, jax.Array]:
     sin = jnp.where(odd, cos_r, sin_r)
     cos = jnp.where(odd, -sin_r, cos_r)
     return jnp.where(upper, -sin, sin), jnp.where(upper, -cos, cos)
-
-
-# Integers whose bits, less half of those of x, approximate 1 / sqrt(x) to within 3.5 %
-# relative for every positive normal x (C. Lomont, "Fast inverse square root", 2003, for
-# float32; M. Robertson, "A brief history of InvSqrt", 2012, for float64).
-_RSQRT_MAGIC = {4: 0x5F375A86, 8: 0x5FE6EB50C7B537A9}
-
-
-@jax.custom_jvp
-def rsqrt(x: jax.Array) -> jax.Array:
-    """`1 / sqrt(x)` element-wise, for positive normal `x`, from integer and multiply-add
-    operations only; NaN for zero, negative, subnormal, infinite and NaN `x`.
-
-    XLA CPU refuses to duplicate a square root or a division into the several entries of a
-    fused output, so a per-element `1 / sqrt` that feeds a stack of components becomes a pass
-    over memory of its own. This is cheap arithmetic that XLA fuses: a first guess from the
-    exponent bits (see `_RSQRT_MAGIC`), then Newton steps `y <- y + y (1 - x y^2) / 2`, each of
-    which takes the relative error `e` to about `1.5 e^2`: three steps in float32 and four in
-    float64 bring 3.5e-2 below the rounding error. Within 1.3 ulp of the exact value over the
-    whole normal range (`1 / jnp.sqrt(x)` rounds twice: within 1 ulp), tested against mpmath.
-    The derivative is `-y^3 / 2`.
-    """
-    int_dtype = jnp.dtype(f"int{8 * x.dtype.itemsize}")
-    bits = jax.lax.bitcast_convert_type(x, int_dtype)
-    y = jax.lax.bitcast_convert_type(_RSQRT_MAGIC[x.dtype.itemsize] - (bits >> 1), x.dtype)
-    for _ in range(3 if x.dtype.itemsize <= 4 else 4):
-        # y + y (1 - x y^2) / 2: the correction added last rounds less than y (3 - x y^2) / 2.
-        # x y first: x / 2 can be subnormal, which XLA CPU flushes to zero.
-        y = y + y * (0.5 - 0.5 * ((x * y) * y))
-    info = jnp.finfo(x.dtype)
-    return jnp.where((x >= info.smallest_normal) & (x <= info.max), y, jnp.nan)
-
-
-@rsqrt.defjvp
-def _rsqrt_jvp(primals, tangents):
-    (x,), (dx,) = primals, tangents
-    y = rsqrt(x)
-    return y, -0.5 * y * y * y * dx

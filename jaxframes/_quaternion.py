@@ -13,7 +13,6 @@ from jax.typing import ArrayLike
 
 from . import _checking
 from ._matrix import cross, dot, stack_by_select
-from ._numerics import rsqrt
 from ._validation import align_batch, as_float_arrays, check_trailing_shape
 
 __all__ = [
@@ -205,11 +204,15 @@ def from_matrix(R: ArrayLike) -> jax.Array:
     (R,) = as_float_arrays(R=R)
     check_trailing_shape(R, "R", (3, 3))
     choose, pivots, candidates, signs = _shepperd_cases(R)
-    # One fused pass over memory: every component is a cheap formula of R (no square root or
-    # division, which XLA CPU computes in a pass of their own, and no concatenation, which it
-    # writes in one pass per component): 1e5-1e6 float32, 7.7-11.3 -> 4.0-4.2 ns per matrix.
-    factor = choose(signs) * (0.5 * rsqrt(choose(pivots)))  # pivot >= 1 for any rotation
-    return stack_by_select([choose([c[k] for c in candidates]) * factor for k in range(4)])
+    # One fused pass over memory: the components by selects (XLA CPU writes a concatenation
+    # in one pass per component) and the square root and division per entry, of the pivot
+    # stacked like the components (XLA does not duplicate a per-matrix square root into a
+    # stack's entries and computed it in a pass of its own, as for jaxlie): 1e5-1e6 float32,
+    # 7.7-11.3 -> 4.0-4.2 ns per matrix.
+    sign = choose(signs)
+    numerators = stack_by_select([choose([c[k] for c in candidates]) * sign for k in range(4)])
+    pivot = choose(pivots)  # >= 1 for any rotation matrix: the square root is safe
+    return numerators * (0.5 / jnp.sqrt(stack_by_select([pivot] * 4)))
 
 
 def _shepperd_cases(R: jax.Array):

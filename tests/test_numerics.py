@@ -1,5 +1,4 @@
-"""`_numerics.sincos` and `_numerics.rsqrt` against mpmath (float64) and float64 NumPy
-(float32)."""
+"""`_numerics.sincos` against mpmath (float64) and float64 NumPy (float32)."""
 
 from decimal import Decimal, localcontext
 
@@ -9,7 +8,7 @@ import mpmath
 import numpy as np
 import pytest
 
-from jaxframes._numerics import _half_pi_parts, rsqrt, sincos
+from jaxframes._numerics import _half_pi_parts, sincos
 
 DTYPES = (np.float32, np.float64)
 # |x| below which the range reduction is exact in k (see `sincos`).
@@ -98,44 +97,3 @@ def test_sincos_derivatives_are_cos_and_minus_sin(dtype):
     np.testing.assert_allclose(d_sin, np.cos(np.asarray(x, np.float64)), rtol=0, atol=tol)
     np.testing.assert_allclose(d_cos, -np.sin(np.asarray(x, np.float64)), rtol=0, atol=tol)
     np.testing.assert_allclose(dd_sin, -np.sin(np.asarray(x, np.float64)), rtol=0, atol=tol)
-
-
-def _rsqrt_samples(dtype, count: int) -> np.ndarray:
-    """Log-uniform over the positive normal range, the range [1, 4] of quaternion pivots, and
-    the ends of the range."""
-    info = np.finfo(dtype)
-    rng = np.random.default_rng(11)
-    exponents = rng.uniform(np.log2(info.smallest_normal), np.log2(info.max), count)
-    x = np.concatenate(
-        [np.exp2(exponents), np.linspace(1, 4, count // 4), [1, 2, 4, info.max, info.tiny]]
-    )
-    return x.astype(dtype)
-
-
-@pytest.mark.parametrize("dtype", DTYPES)
-def test_rsqrt_within_1_3_ulp_of_mpmath_over_the_normal_range(dtype):
-    x = _rsqrt_samples(dtype, 4000)
-    y = np.asarray(jax.jit(rsqrt)(jnp.asarray(x)), np.float64)
-    with mpmath.workdps(40):
-        exact = [1 / mpmath.sqrt(mpmath.mpf(float(v))) for v in x]
-        ulp = np.spacing(np.array([float(e) for e in exact]).astype(dtype)).astype(np.float64)
-        error = np.array([float(abs(mpmath.mpf(float(v)) - e)) for v, e in zip(y, exact)]) / ulp
-    assert error.max() <= 1.3, error.max()
-
-
-@pytest.mark.parametrize("dtype", DTYPES)
-def test_rsqrt_is_nan_outside_the_positive_normal_range(dtype):
-    info = np.finfo(dtype)
-    x = jnp.asarray([0.0, -0.0, -1.0, -info.max, info.tiny / 4, np.inf, -np.inf, np.nan], dtype)
-    assert np.all(np.isnan(np.asarray(jax.jit(rsqrt)(x))))
-
-
-@pytest.mark.parametrize("dtype", DTYPES)
-def test_rsqrt_first_and_second_derivatives(dtype):
-    x = jnp.asarray(_rsqrt_samples(dtype, 400)[:400] % 1e6 + 1e-6, dtype)
-    x64 = np.asarray(x, np.float64)
-    d = jax.vmap(jax.grad(rsqrt))(x)
-    dd = jax.vmap(jax.grad(jax.grad(rsqrt)))(x)
-    tol = 8 * np.finfo(dtype).eps
-    np.testing.assert_allclose(d, -0.5 * x64**-1.5, rtol=tol, atol=0)
-    np.testing.assert_allclose(dd, 0.75 * x64**-2.5, rtol=tol, atol=0)
