@@ -207,8 +207,8 @@ def from_matrix(R: ArrayLike) -> jax.Array:
     # One fused pass over memory: the components by selects (XLA CPU writes a concatenation
     # in one pass per component) and the square root and division per entry, of the pivot
     # stacked like the components (XLA does not duplicate a per-matrix square root into a
-    # stack's entries and computed it in a pass of its own, as for jaxlie): 1e5-1e6 float32,
-    # 7.7-11.3 -> 4.0-4.2 ns per matrix.
+    # stack's entries and computed it in a pass of its own, as it does for jaxlie's, which
+    # this now beats by 1.2-1.9x at 1e5-1e7 float32 instead of 0.7-1.2x, `bench_ops.py`).
     sign = choose(signs)
     numerators = stack_by_select([choose([c[k] for c in candidates]) * sign for k in range(4)])
     pivot = choose(pivots)  # >= 1 for any rotation matrix: the square root is safe
