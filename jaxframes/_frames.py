@@ -360,7 +360,7 @@ def _inverse_from_scalars(m, t, inv_scale, inv_det, shape) -> jax.Array:
     def by_row(values):  # values[i] for rows i = 0, 1, 2
         return jnp.where(row == 0, values[0], jnp.where(row == 1, values[1], values[2]))
 
-    md = [[e(m[i][j] * inv_scale[j]) for j in range(3)] for i in range(3)]
+    md = [[e(x) for x in row] for row in _scale_columns(m, inv_scale)]
     a = [by_row([md[i][1], md[i][2], md[i][0]]) for i in range(3)]  # column row + 1
     b = [by_row([md[i][2], md[i][0], md[i][1]]) for i in range(3)]  # column row + 2
     factor = by_row([e(inv_det * s) for s in inv_scale])
