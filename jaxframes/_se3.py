@@ -18,7 +18,7 @@ from . import _checking, _so3
 from ._frames import _assemble, _frame_arg, compose, invert_rigid
 from ._matrix import matmul
 from ._validation import align_batch, as_float_arrays, check_trailing_shape
-from ._xla_cpu import log_angle, materialize, stack_by_select
+from ._xla_cpu import log_angle, stack_by_select
 
 __all__ = [
     "hat",
@@ -103,10 +103,7 @@ def log(T: ArrayLike) -> jax.Array:
     T = _frame_arg(T)
     _checking.rotation_matrix(T[..., :3, :3], "se3.log")
     w, u, n_sq = _so3._log_quaternion(T[..., :3, :3])
-    # The per-frame angle terms written to memory once: XLA CPU would otherwise re-evaluate
-    # them for each of the six entries, or split them into passes that each reread T
-    # (benchmarks/NOTES.md, "exp and log").
-    f, c, g = materialize(log_angle(w, n_sq))
+    f, c, g = log_angle(w, n_sq)
     # v = Jl(omega)^-1 t = c t - omega x t / 2 + d omega (omega . t) (see
     # so3.left_jacobian_inverse) with omega = f u, d f^2 = g and 1 - d |omega|^2 = c.
     t = [T[..., i, 3] for i in range(3)]

@@ -45,6 +45,7 @@ __all__ = [
     "packed_while_loop",
     "PackedLayout",
     "retract_rows",
+    "rsqrt",
     "stack_by_select",
     "stack_then_divide",
     "sum_last_axis",
@@ -392,35 +393,70 @@ _ATAN_Q = {
 }
 
 
-def log_angle(w: jax.Array, n_sq: jax.Array) -> tuple[jax.Array, jax.Array, jax.Array]:
-    """`(f, c, g)` of a quaternion `(w, u)` of any positive scale, `w >= 0`, `n^2 = |u|^2`:
-    with `a = atan2(n, w)` (half the rotation angle), `f = 2 a / n` (so `phi = f u`),
-    `c = a cot a` and `g = (1 - c) / n^2`, finite and exact to rounding everywhere, `u = 0`
-    included (`f = 2 / w`, `c = 1`, `g = 1 / (3 w^2)`).
+def rsqrt(x: jax.Array) -> jax.Array:
+    """`1 / sqrt(x)` for positive normal `x`, by Newton's iteration from the exponent bits:
+    multiplications and additions only, to 2 ulp in float32 and float64.
 
-    `a` by a polynomial, not `jnp.arctan2`, which XLA CPU evaluates as a scalar library call
-    per element (benchmarks/NOTES.md, "exp and log"). Plain twin: `_so3._log_angle`. The
-    argument is reduced to `|t| <= tan(pi/8)`: `a = atan(n / w)` below `n = tan(pi/8) w`,
+    XLA counts `sqrt`, `rsqrt` and division as expensive and never evaluates one in two
+    fused consumers, so each becomes a kernel of its own that rereads its inputs; this form
+    fuses anywhere (benchmarks/NOTES.md, "exp and log"). The start is the exponent halved
+    and negated by an integer subtraction from a constant (Lomont 2003, "Fast inverse square
+    root"; 0x5FE6EB50C7B537A9 for float64, Robertson 2012), within 3.5 % of the result, and
+    each step `y + y (1/2 - x y^2 / 2)` squares the error (3 steps for float32, 4 for
+    float64). The derivative is `-y^3 / 2`, of the result. Plain twin: `jax.lax.rsqrt`, to
+    which other dtypes go.
+    """
+    return _rsqrt(x)
+
+
+_RSQRT_START = {4: (jnp.int32, 0x5F375A86, 3), 8: (jnp.int64, 0x5FE6EB50C7B537A9, 4)}
+
+
+@jax.custom_jvp
+def _rsqrt(x: jax.Array) -> jax.Array:
+    if x.dtype not in (jnp.float32, jnp.float64):
+        return jax.lax.rsqrt(x)
+    int_dtype, magic, steps = _RSQRT_START[x.dtype.itemsize]
+    bits = jax.lax.bitcast_convert_type(x, int_dtype)
+    y = jax.lax.bitcast_convert_type(int_dtype(magic) - (bits >> 1), x.dtype)
+    for _ in range(steps):
+        y = y + y * (0.5 - 0.5 * (x * y) * y)  # x y first: x / 2 may be subnormal
+    return y
+
+
+@_rsqrt.defjvp
+def _rsqrt_jvp(primals, tangents):
+    y = _rsqrt(primals[0])
+    return y, -0.5 * y * y * y * tangents[0]
+
+
+def log_angle(w: jax.Array, n_sq: jax.Array) -> tuple[jax.Array, jax.Array, jax.Array]:
+    """`(f, c, g)` of a quaternion `(w, u)` of any positive scale (whose square is a normal
+    number), `w >= 0`, `n^2 = |u|^2`: with `a = atan2(n, w)` (half the rotation angle),
+    `f = 2 a / n` (so `phi = f u`), `c = a cot a` and `g = (1 - c) / n^2`, finite and exact to
+    rounding everywhere, `u = 0` included (`f = 2 / w`, `c = 1`, `g = 1 / (3 w^2)`).
+
+    Multiplications, additions and selects only, so that the whole log of a rotation fuses
+    into one pass over its matrices: `a` by a polynomial, not `jnp.arctan2`, which XLA CPU
+    evaluates as a scalar library call per element, and the one square root and the
+    divisions by `rsqrt` (benchmarks/NOTES.md, "exp and log"). Plain twin: `_so3._log_angle`.
+    The argument is reduced to `|t| <= tan(pi/8)`: `a = atan(n / w)` below `n = tan(pi/8) w`,
     `pi/4 + atan((n - w) / (n + w))` up to `tan(3 pi/8) w`, `pi/2 - atan(w / n)` beyond, and
     `atan(t) = t (1 - t^2 Q(t^2))`. In the first range `f = 2 (1 - z Q) / w`, `c = 1 - z Q` and
-    `g = Q / w^2` with `z = n^2 / w^2`: no square root, no cancellation at `u = 0`.
+    `g = Q / w^2` with `z = n^2 / w^2`: no square root of `n^2`, no cancellation at `u = 0`.
     """
     coefficients = _ATAN_Q[8 if jnp.dtype(w.dtype).itemsize >= 8 else 4]
     w_sq = w * w
     near = n_sq <= _TAN_SQ_PI_8 * w_sq  # the first range, identity included
     far = n_sq > _TAN_SQ_3PI_8 * w_sq  # the last range, half-turns included
-    # Double where: each range's formula only ever sees its own, finite, arguments.
-    n = jnp.sqrt(jnp.where(near, 1.0, n_sq))
-    w_near = jnp.where(near, w, 1.0)
-    t = jnp.where(near, n_sq, jnp.where(far, -w, n - w)) / jnp.where(
-        near, w_near * w_near, jnp.where(far, n, n + w)
-    )
+    r = rsqrt(jnp.where(near, w_sq, n_sq))  # 1 / w in the first range, 1 / n beyond
+    n = n_sq * r
+    w_plus_n = jnp.where(near | far, 1.0, w + n)
+    t = jnp.where(near, n_sq * r * r, jnp.where(far, -w * r, (n - w) * rsqrt(w_plus_n * w_plus_n)))
     z = jnp.where(near, t, t * t)
     q = horner(z, coefficients)
     p = 1 - z * q  # atan(sqrt z) / sqrt z
     offset = jnp.where(far, jnp.pi / 2, jnp.pi / 4).astype(w.dtype)
-    a = offset + t * p  # outside the first range
-    f = 2 * jnp.where(near, p, a) / jnp.where(near, w_near, n)
-    c = jnp.where(near, p, a * w / n)
-    g = jnp.where(near, q / (w_near * w_near), (1 - c) / jnp.where(near, 1.0, n_sq))
-    return f, c, g
+    a = jnp.where(near, p, offset + t * p)  # a w / n in the first range, a beyond
+    c = jnp.where(near, p, a * w * r)
+    return 2 * a * r, c, jnp.where(near, q, 1 - c) * r * r
