@@ -25,16 +25,23 @@ import jax
 import jax.numpy as jnp
 from jax.experimental import checkify
 
-from ._matrix import det3, eye_like, matmul, transpose
+from ._matrix import det3, orthonormality_error
 from ._numerics import eps
 
 __all__ = ["checked", "unit_quaternion", "rotation_matrix", "invertible", "rigid"]
 
-_state = threading.local()
+
+class _State(threading.local):
+    # A class default: a missing thread-local attribute (getattr's fallback) costs a plain
+    # public call several microseconds (benchmarks/NOTES.md, "direct calls").
+    enabled = False
+
+
+_state = _State()
 
 
 def _enabled() -> bool:
-    return getattr(_state, "enabled", False)
+    return _state.enabled
 
 
 @contextlib.contextmanager
@@ -105,7 +112,7 @@ def rotation_matrix(R: jax.Array, where: str) -> None:
     `R^T R - I` at most `sqrt(eps)` in magnitude (the tolerance of `is_rigid`)."""
     if not _enabled():
         return
-    error = jnp.max(jnp.abs(matmul(transpose(R), R) - eye_like(R)), axis=(-2, -1))
+    error = orthonormality_error(R)
     det = det3(R)
     # Written so that NaN fails: a comparison with NaN is false.
     ok = (error <= eps(R.dtype) ** 0.5) & (det > 0)

@@ -104,8 +104,12 @@ def public(fn: F, static_argnames: Iterable[str] = ()) -> F:
     def wrapper(*args, **kwargs):
         if _checking._enabled():
             return fn(*args, **kwargs)
-        if not kwargs and not static_positions and all(type(x) in _ARRAY_TYPES for x in args):
-            return jitted(*args)  # the common call: concrete jax arrays only
+        if not kwargs and not static_positions:  # the common call: concrete jax arrays only
+            for x in args:
+                if type(x) not in _ARRAY_TYPES:
+                    break
+            else:  # a loop, not all(...): a generator costs a plain call microseconds
+                return jitted(*args)
         _ARRAY_TYPES.update(
             type(x) for x in args if _dynamic_kind(x) == "array" and isinstance(x, jax.Array)
         )
