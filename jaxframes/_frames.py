@@ -23,7 +23,15 @@ import numpy as np
 from jax.typing import ArrayLike, DTypeLike
 
 from . import _checking, _xla_cpu
-from ._matrix import adjugate3_entries, det3, det3_pivoted, eye_like, matmul, matvec, transpose
+from ._matrix import (
+    adjugate3_entries,
+    det3,
+    det3_pivoted,
+    matmul,
+    matvec,
+    orthonormality_error,
+    transpose,
+)
 from ._numerics import eps
 from ._so3 import project
 from ._validation import align_batch, as_float_arrays, check_trailing_shape
@@ -432,11 +440,9 @@ def is_rigid(T: ArrayLike, atol: float | None = None) -> jax.Array:
     T = _frame_arg(T)
     tolerance = eps(T.dtype) ** 0.5 if atol is None else atol
     R = T[..., :3, :3]
-    eye = eye_like(R)
     last = jnp.asarray([0, 0, 0, 1], dtype=T.dtype).reshape((1,) * (T.ndim - 2) + (4,))
-    orthonormal = jnp.all(jnp.abs(matmul(transpose(R), R) - eye) <= tolerance, axis=(-2, -1))
     last_row = jnp.all(jnp.abs(T[..., 3, :] - last) <= tolerance, axis=-1)
-    return orthonormal & last_row & (det3(R) > 0)
+    return (orthonormality_error(R) <= tolerance) & last_row & (det3(R) > 0)
 
 
 def orthonormalize(T: ArrayLike) -> jax.Array:

@@ -81,6 +81,11 @@ def det3(a: jax.Array) -> jax.Array:
     return dot(a[..., :, 0], cross(a[..., :, 1], a[..., :, 2]))
 
 
+def orthonormality_error(a: jax.Array) -> jax.Array:
+    """`max |a^T a - I|` over the entries of `(..., 3, 3)` matrices (NaN stays NaN)."""
+    return jnp.max(jnp.abs(matmul(transpose(a), a) - eye_like(a)), axis=(-2, -1))
+
+
 def adjugate3(a: jax.Array) -> jax.Array:
     """Adjugate of `(..., 3, 3)` matrices, so that `adjugate3(a) @ a == det3(a) * I`."""
     m = [[a[..., i, j] for j in range(3)] for i in range(3)]

@@ -80,8 +80,9 @@ def se3_optimizer(optimizer: optax.GradientTransformation) -> SE3Optimizer:
       >>> opt = jf.optim.se3_optimizer(optax.adam(0.05))
       >>> T = jf.identity()
       >>> state = opt.init(T)
+      >>> step = jax.jit(lambda T, state: opt.update(jax.grad(loss)(T), state, T))
       >>> for _ in range(200):
-      ...     T, state = opt.update(jax.grad(loss)(T), state, T)
+      ...     T, state = step(T, state)
       >>> bool(loss(T) < 1e-4)
       True
 
