@@ -33,9 +33,10 @@ def _rounding(dtype) -> float:
 
 
 def _grads_equal(f, g, args, exact=True, rtol=0.0):
-    """`jax.grad` of the scalar functions f and g at args (a tuple), compared."""
-    ours = jax.grad(f, argnums=tuple(range(len(args))))(*args)
-    theirs = jax.grad(g, argnums=tuple(range(len(args))))(*args)
+    """`jax.grad` of the scalar functions f and g at args (a tuple), compared, each jitted as
+    it runs in use (and faster than op by op)."""
+    ours = jax.jit(jax.grad(f, argnums=tuple(range(len(args)))))(*args)
+    theirs = jax.jit(jax.grad(g, argnums=tuple(range(len(args)))))(*args)
     for a, b in zip(jax.tree_util.tree_leaves(ours), jax.tree_util.tree_leaves(theirs)):
         if exact:
             np.testing.assert_array_equal(a, b)
@@ -265,7 +266,7 @@ def test_retract_rows_matches_matrix_exponential(dtype):
     delta = jnp.asarray(np.concatenate([v, omega], axis=-1), dtype)
     R0, t0 = jnp.asarray(T0[:, :3, :3], dtype), jnp.asarray(T0[:, :3, 3], dtype)
     R, t = jax.jit(_xla_cpu.retract_rows)(R0, t0, delta)
-    R_plain, t_plain = _retract_plain(R0, t0, delta)
+    R_plain, t_plain = jax.jit(_retract_plain)(R0, t0, delta)
     assert R.dtype == dtype and t.dtype == dtype
     tol = 1e-12 if dtype == np.float64 else 2e-6
     scale = 1 + np.abs(v).max(axis=-1, keepdims=True)
