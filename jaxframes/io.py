@@ -1,4 +1,5 @@
-"""Trajectory and reconstruction files: TUM, KITTI, EuRoC and COLMAP's text model.
+"""Trajectory, reconstruction and pose-graph files: TUM, KITTI, EuRoC, COLMAP's text model,
+and 3D pose graphs in g2o's and TORO's (GTSAM's `load3D`) formats.
 
 Readers return NumPy arrays (files are host data; pass them to jaxframes functions as they
 are): float64 numbers and int64 ids and nanosecond timestamps. Readers and writers compute on
@@ -9,12 +10,14 @@ A malformed line raises `ValueError` naming the file and the line number; only c
 
 Frames follow jaxframes' naming: `T_world_body` maps body (camera, IMU) coordinates to the
 world frame; COLMAP stores world-to-camera poses (`T_cam_world`, see
-`convert.from_colmap_qvec_tvec`).
+`convert.from_colmap_qvec_tvec`). A `PoseGraph` holds vertex poses `T_world_vertex`, edge
+measurements `T_i_j` and information matrices in jaxframes' tangent order `(v, omega)`.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import math
 import os
 from collections.abc import Iterable, Iterator
 from typing import Literal, overload
@@ -26,15 +29,20 @@ from . import _host
 __all__ = [
     "ColmapCamera",
     "ColmapImage",
+    "PoseGraph",
     "read_colmap_cameras",
     "read_colmap_images",
     "read_euroc",
+    "read_g2o",
     "read_kitti",
+    "read_toro3d",
     "read_tum",
     "write_colmap_cameras",
     "write_colmap_images",
     "write_euroc",
+    "write_g2o",
     "write_kitti",
+    "write_toro3d",
     "write_tum",
 ]
 
@@ -538,3 +546,565 @@ def write_colmap_images(path: str | os.PathLike, images) -> None:
             f.write(" ".join(_text(x) for x in [image.image_id, *pose, image.camera_id]))
             f.write(f" {image.name}\n")
             f.write(" ".join(f"{x!r} {y!r} {i}" for (x, y), i in zip(xys.tolist(), ids)) + "\n")
+
+
+# --- Pose graphs: g2o (`VERTEX_SE3:QUAT`, `EDGE_SE3:QUAT`) and TORO / GTSAM 3D (`VERTEX3`,
+# `EDGE3`) ----------------------------------------------------------------------------------
+
+# (v, omega) <-> (omega, v): the permutation of a 6-vector that swaps its two halves (its own
+# inverse). An information matrix M in one order is M[P][:, P] in the other: P M P^T, every
+# block moved, the off-diagonal ones included.
+_SWAP_HALVES = np.array([3, 4, 5, 0, 1, 2])
+_UPPER = np.triu_indices(6)  # row-major upper triangle: (0,0) (0,1) ... (0,5) (1,1) ... (5,5)
+
+
+@dataclasses.dataclass(frozen=True)
+class _RotationText:
+    """The rotation numbers a pose graph was read from, per vertex and per edge.
+
+    `kind` is `"quaternion_xyzw"` (g2o) or `"rpy"` (TORO). A writer of the same kind writes
+    these numbers again for each rotation that they still give bit for bit, so that a read ->
+    write -> read cycle is exact (a matrix does not determine the file's numbers).
+    """
+
+    kind: str
+    vertices: np.ndarray | None
+    edges: np.ndarray
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class PoseGraph:
+    """A 3D pose graph: vertices with poses, and edges with relative-pose measurements.
+
+    The host-side container of `read_g2o` and `read_toro3d`: NumPy arrays, float64 numbers,
+    int64 ids and indices.
+
+    Attributes:
+      ids: (n,) int64 vertex ids, in the order of first appearance in the file: the order of
+        the vertex lines, or, in a file without vertex lines, the order in which the edges
+        name them (`id1` before `id2`, line by line).
+      poses: (n, 4, 4) float64 rigid frames `T_world_vertex` (vertex -> world): row `r` is
+        the pose of vertex `ids[r]`. `None` when the file has no vertex lines (GTSAM's
+        `sphere2500.txt` has only edges).
+      edges: (m, 2) int64 row indices into `ids` and `poses` (not the file's ids): edge `k`
+        goes from vertex `i = ids[edges[k, 0]]` to vertex `j = ids[edges[k, 1]]`.
+      measurements: (m, 4, 4) float64 `T_i_j`, the measured pose of vertex `j` in the frame
+        of vertex `i`, as in GTSAM's `BetweenFactor<Pose3>`: with `T_i = T_world_i`, the
+        residual of edge `k` is `se3.log(inv(Z) @ inv(T_i) @ T_j)`, `(v, omega)`.
+      information: (m, 6, 6) float64 symmetric positive definite information matrices
+        (inverse covariances) of those residuals, in jaxframes' tangent order `(v, omega)`:
+        translation first, then rotation. GTSAM's order `(omega, v)` is
+        `information[:, P][:, :, P]` with `P = [3, 4, 5, 0, 1, 2]`.
+      fixed: (n,) bool, True for the vertices that `FIX` lines name (held constant by a
+        solver); all False when not given.
+
+    A graph that a reader returns also keeps, privately, the rotation numbers of the file
+    (quaternions or angles): a matrix does not determine them, and the writers use them for
+    the rotations that are still the same, so that writing what was read is exact.
+    """
+
+    ids: np.ndarray
+    poses: np.ndarray | None
+    edges: np.ndarray
+    measurements: np.ndarray
+    information: np.ndarray
+    fixed: np.ndarray = None  # pyright: ignore[reportAssignmentType]
+    _rotation_text: _RotationText | None = dataclasses.field(default=None, init=False, repr=False)
+
+    def __post_init__(self):
+        if np.ndim(self.ids) != 1:
+            raise ValueError(f"ids must have shape (n,), got {np.shape(self.ids)}")
+        n, m = np.shape(self.ids)[0], np.shape(self.edges)[0]
+        expected = {
+            "ids": (n,),
+            "poses": (n, 4, 4),
+            "edges": (m, 2),
+            "measurements": (m, 4, 4),
+            "information": (m, 6, 6),
+            "fixed": (n,),
+        }
+        if self.fixed is None:
+            object.__setattr__(self, "fixed", np.zeros(n, dtype=bool))
+        for name, shape in expected.items():
+            value = getattr(self, name)
+            if value is not None and np.shape(value) != shape:
+                raise ValueError(
+                    f"PoseGraph.{name} must have shape {shape} for {n} vertices and {m} edges, "
+                    f"got {np.shape(value)}"
+                )
+
+
+def _upper_to_symmetric(values: np.ndarray) -> np.ndarray:
+    """(m, 6, 6) symmetric matrices of (m, 21) row-major upper triangles."""
+    M = np.zeros((len(values), 6, 6))
+    M[:, _UPPER[0], _UPPER[1]] = values
+    M[:, _UPPER[1], _UPPER[0]] = values
+    return M
+
+
+def _swap_halves(M: np.ndarray) -> np.ndarray:
+    """(..., 6, 6) information matrices between the orders (v, omega) and (omega, v)."""
+    return M[..., _SWAP_HALVES, :][..., :, _SWAP_HALVES]
+
+
+def _rpy_to_matrix(rpy: np.ndarray) -> np.ndarray:
+    """(..., 3, 3) rotations `Rz(yaw) @ Ry(pitch) @ Rx(roll)` of (..., 3) `roll, pitch, yaw`.
+
+    GTSAM's `Rot3::Ypr(yaw, pitch, roll)` (= `Rot3::RzRyRx(roll, pitch, yaw)`), which its
+    dataset.cpp uses for VERTEX3 and EDGE3; SciPy's `from_euler("xyz", [roll, pitch, yaw])`.
+    """
+    cr, cp, cy = np.moveaxis(np.cos(rpy), -1, 0)
+    sr, sp, sy = np.moveaxis(np.sin(rpy), -1, 0)
+    rows = [
+        [cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
+        [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
+        [-sp, cp * sr, cp * cr],
+    ]
+    return np.stack([np.stack(row, axis=-1) for row in rows], axis=-2)
+
+
+def _matrix_to_rpy(R: np.ndarray) -> np.ndarray:
+    """(..., 3) `roll, pitch, yaw` of (..., 3, 3) rotations, the inverse of `_rpy_to_matrix`.
+
+    Yaw from the first column, then roll and pitch from `Rz(-yaw) @ R = Ry(pitch) @ Rx(roll)`,
+    whose entries are of order one, so the angles are consistent with the computed yaw and
+    accurate at and near gimbal lock (`pitch = +-pi/2`; where the first column is exactly
+    `(0, 0, -+1)`, yaw is 0).
+    """
+    yaw = np.arctan2(R[..., 1, 0] + 0.0, R[..., 0, 0] + 0.0)  # + 0.0: atan2(0, -0) is pi
+    cy, sy = np.cos(yaw), np.sin(yaw)
+    m00 = cy * R[..., 0, 0] + sy * R[..., 1, 0]
+    m11 = cy * R[..., 1, 1] - sy * R[..., 0, 1]
+    m12 = cy * R[..., 1, 2] - sy * R[..., 0, 2]
+    pitch = np.arctan2(-R[..., 2, 0], m00)
+    roll = np.arctan2(-m12, m11)
+    return np.stack([roll, pitch, yaw], axis=-1)
+
+
+@dataclasses.dataclass(frozen=True)
+class _GraphFormat:
+    """What distinguishes the two text formats of 3D pose graphs."""
+
+    name: str  # the reader's name, for messages
+    vertex: str
+    edge: str
+    rotation: str  # the rotation fields after x y z, as in messages
+    rotation_width: int
+    kind: str  # _RotationText.kind
+
+    def to_matrix(self, rotation: np.ndarray) -> np.ndarray:
+        if self.kind == "rpy":
+            return _rpy_to_matrix(rotation)
+        return _host.quaternion_to_matrix(rotation[..., [3, 0, 1, 2]])
+
+    def from_matrix(self, R: np.ndarray) -> np.ndarray:
+        if self.kind == "rpy":
+            return _matrix_to_rpy(R)
+        return _host.matrix_to_quaternion(R)[..., [1, 2, 3, 0]]
+
+    def canonical(self, rotation: np.ndarray) -> np.ndarray:
+        """The same numbers, a quaternion negated where its sign is not canonical: the same
+        matrix, bit for bit, signed zeros included (each term of `quaternion_to_matrix` is a
+        product of two components, and `(-a) (-b)` is `a b` exactly)."""
+        if self.kind == "rpy":
+            return rotation
+        q_wxyz = rotation[..., [3, 0, 1, 2]]
+        first = np.take_along_axis(q_wxyz, np.argmax(q_wxyz != 0, axis=-1)[..., None], axis=-1)
+        return np.where(first < 0, -rotation, rotation)
+
+
+_G2O = _GraphFormat(
+    "read_g2o", "VERTEX_SE3:QUAT", "EDGE_SE3:QUAT", "qx qy qz qw", 4, "quaternion_xyzw"
+)
+_TORO = _GraphFormat("read_toro3d", "VERTEX3", "EDGE3", "roll pitch yaw", 3, "rpy")
+
+
+def _read_graph(path, fmt: _GraphFormat, default_information=None) -> PoseGraph:
+    other = {_G2O.vertex, _G2O.edge} if fmt is _TORO else {_TORO.vertex, _TORO.edge}
+    other_reader = _G2O.name if fmt is _TORO else _TORO.name
+    vertex_rows: dict[int, int] = {}  # id -> row
+    vertex_lines: list[int] = []
+    vertex_numbers: list[list[float]] = []
+    edge_ids: list[tuple[int, int]] = []
+    edge_lines: list[int] = []
+    edge_numbers: list[list[float]] = []
+    edge_information: list[list[float] | None] = []
+    fixed: list[tuple[int, int]] = []  # (id, line)
+    pose_width = 3 + fmt.rotation_width
+    for number, text in _lines(path):
+        where = _where(path, number)
+        fields = text.split()
+        tag = fields[0]
+        if tag == fmt.vertex:
+            if len(fields) != 2 + pose_width:
+                raise ValueError(
+                    f"{where}: {tag} needs id x y z {fmt.rotation} ({1 + pose_width} fields "
+                    f"after the tag), got {len(fields) - 1}: {text[:80]!r}"
+                )
+            vertex_id = _id(path, number, fields[1], "the vertex id")
+            if vertex_id in vertex_rows:
+                first = vertex_lines[vertex_rows[vertex_id]]
+                raise ValueError(
+                    f"{where}: vertex id {vertex_id} appears twice (first on line {first})"
+                )
+            vertex_rows[vertex_id] = len(vertex_numbers)
+            vertex_lines.append(number)
+            vertex_numbers.append(_graph_numbers(path, number, fields[2:]))
+        elif tag == fmt.edge:
+            bare = default_information is not None and len(fields) == 3 + pose_width
+            if len(fields) != 3 + pose_width + 21 and not bare:
+                hint = (
+                    " (pass default_information= for a file whose edges have none)"
+                    if fmt is _TORO and len(fields) == 3 + pose_width
+                    else ""
+                )
+                raise ValueError(
+                    f"{where}: {tag} needs id1 id2 x y z {fmt.rotation} and the 21 "
+                    f"upper-triangular information entries ({2 + pose_width + 21} fields after "
+                    f"the tag), got {len(fields) - 1}{hint}: {text[:80]!r}"
+                )
+            id1 = _id(path, number, fields[1], "the first vertex id")
+            id2 = _id(path, number, fields[2], "the second vertex id")
+            if id1 == id2:
+                raise ValueError(f"{where}: {tag} from vertex {id1} to itself")
+            values = _graph_numbers(path, number, fields[3:])
+            edge_ids.append((id1, id2))
+            edge_lines.append(number)
+            edge_numbers.append(values[:pose_width])
+            edge_information.append(None if bare else values[pose_width:])
+        elif tag == "FIX":
+            if len(fields) < 2:
+                raise ValueError(f"{where}: FIX needs at least one vertex id")
+            fixed += [(_id(path, number, f, "the FIX vertex id"), number) for f in fields[1:]]
+        elif tag in other:
+            raise ValueError(
+                f"{where}: {fmt.name} reads {fmt.vertex}, {fmt.edge} and FIX lines, got {tag} "
+                f"(read by {other_reader})"
+            )
+        else:
+            raise ValueError(
+                f"{where}: unknown tag {tag!r}: {fmt.name} reads {fmt.vertex}, {fmt.edge} and "
+                "FIX lines"
+            )
+
+    # Vertices.
+    vertices = np.asarray(vertex_numbers, dtype=np.float64).reshape(-1, pose_width)
+    poses = None
+    if vertex_rows:
+        if fmt is _G2O:
+            _check_quaternions(path, vertices[:, [6, 3, 4, 5]], vertex_lines)
+        poses = _host.assemble(fmt.to_matrix(vertices[:, 3:]), vertices[:, :3])
+    else:  # ids in the order the edges name them
+        for id1, id2 in edge_ids:
+            vertex_rows.setdefault(id1, len(vertex_rows))
+            vertex_rows.setdefault(id2, len(vertex_rows))
+
+    # Edges.
+    rows = np.zeros((len(edge_ids), 2), dtype=np.int64)
+    for k, (pair, number) in enumerate(zip(edge_ids, edge_lines)):
+        for end, vertex_id in enumerate(pair):
+            row = vertex_rows.get(vertex_id)
+            if row is None:
+                raise ValueError(
+                    f"{_where(path, number)}: {fmt.edge} refers to vertex id {vertex_id}, "
+                    f"which has no {fmt.vertex} line"
+                )
+            rows[k, end] = row
+    measured = np.asarray(edge_numbers, dtype=np.float64).reshape(-1, pose_width)
+    if fmt is _G2O:
+        _check_quaternions(path, measured[:, [6, 3, 4, 5]], edge_lines)
+    measurements = _host.assemble(fmt.to_matrix(measured[:, 3:]), measured[:, :3])
+    information = _edge_information(path, fmt, edge_information, edge_lines, default_information)
+
+    is_fixed = np.zeros(len(vertex_rows), dtype=bool)
+    for vertex_id, number in fixed:
+        row = vertex_rows.get(vertex_id)
+        if row is None:
+            raise ValueError(
+                f"{_where(path, number)}: FIX names vertex id {vertex_id}, which is in no "
+                f"{fmt.vertex} line" + ("" if vertices.size else f" or {fmt.edge} line")
+            )
+        is_fixed[row] = True
+
+    graph = PoseGraph(
+        ids=np.fromiter(vertex_rows, dtype=np.int64, count=len(vertex_rows)),
+        poses=poses,
+        edges=rows,
+        measurements=measurements,
+        information=information,
+        fixed=is_fixed,
+    )
+    text = _RotationText(fmt.kind, vertices[:, 3:] if poses is not None else None, measured[:, 3:])
+    object.__setattr__(graph, "_rotation_text", text)
+    return graph
+
+
+def _graph_numbers(path, number: int, fields: list[str]) -> list[float]:
+    """`_numbers` with a fast path for a line of valid numbers (graphs have 30 per edge)."""
+    try:
+        values = [float(field) for field in fields]
+    except ValueError:
+        values = []
+    if len(values) == len(fields) and all(map(math.isfinite, values)):
+        return values
+    return _numbers(path, number, fields)  # raises, naming the field
+
+
+def _id(path, number: int, field: str, what: str) -> int:
+    value = _integer(path, number, field, what)
+    if not -(2**63) <= value < 2**63:
+        raise ValueError(f"{_where(path, number)}: {what} {value} does not fit in int64")
+    return value
+
+
+def _edge_information(path, fmt, entries, lines, default_information) -> np.ndarray:
+    """(m, 6, 6) information matrices in (v, omega) order, each checked positive definite."""
+    default = None
+    if default_information is not None:
+        default = np.asarray(default_information, dtype=np.float64)
+        if default.shape != (6, 6) or not np.array_equal(default, default.T):
+            raise ValueError(
+                f"default_information must be a symmetric (6, 6) matrix, got shape "
+                f"{default.shape}" + (" (not symmetric)" if default.shape == (6, 6) else "")
+            )
+        if not _positive_definite(default[None])[0]:
+            raise ValueError("default_information is not positive definite")
+    upper = np.asarray(
+        [np.zeros(21) if e is None else e for e in entries], dtype=np.float64
+    ).reshape(-1, 21)
+    M = _upper_to_symmetric(upper)
+    if fmt is _TORO:
+        # GTSAM's load3D takes EDGE3's 21 numbers as the upper triangle of the information in
+        # its own tangent order (omega, v) (dataset.cpp, `operator>>(istream&, Matrix6&)`).
+        M = _swap_halves(M)
+    bare = np.asarray([e is None for e in entries], dtype=bool)
+    if default is not None and bare.any():
+        M[bare] = default
+    ok = _positive_definite(M)
+    if not ok.all():
+        k = int(np.argmin(ok))
+        raise ValueError(
+            f"{_where(path, lines[k])}: the information matrix of this {fmt.edge} is not "
+            "positive definite (its Cholesky factorisation fails)"
+        )
+    return M
+
+
+def _positive_definite(M: np.ndarray) -> np.ndarray:
+    """(m,) bool: which of (m, 6, 6) symmetric matrices have a Cholesky factor."""
+    try:
+        np.linalg.cholesky(M)
+        return np.ones(len(M), dtype=bool)
+    except np.linalg.LinAlgError:  # one or more fail: find which
+        ok = np.ones(len(M), dtype=bool)
+        for k in range(len(M)):
+            try:
+                np.linalg.cholesky(M[k])
+            except np.linalg.LinAlgError:
+                ok[k] = False
+        return ok
+
+
+def _write_graph(path, graph: PoseGraph, fmt: _GraphFormat) -> None:
+    ids = np.asarray(graph.ids)
+    if ids.ndim != 1 or not np.issubdtype(ids.dtype, np.integer):
+        raise ValueError(f"graph.ids must be (n,) integers, got {ids.shape} {ids.dtype}")
+    n = len(ids)
+    if len(np.unique(ids)) != n:
+        raise ValueError("graph.ids must be distinct")
+    edges = np.asarray(graph.edges)
+    if edges.ndim != 2 or edges.shape[1:] != (2,) or not np.issubdtype(edges.dtype, np.integer):
+        raise ValueError(f"graph.edges must be (m, 2) integers, got {edges.shape} {edges.dtype}")
+    if edges.size and (edges.min() < 0 or edges.max() >= n):
+        raise ValueError(
+            f"graph.edges must be row indices in [0, {n}), got {edges.min()} to {edges.max()}"
+        )
+    m = len(edges)
+    Z = _host.float64_array(graph.measurements, "graph.measurements", (4, 4))
+    information = _host.float64_array(graph.information, "graph.information", (6, 6))
+    if Z.shape[0] != m or information.shape[0] != m:
+        raise ValueError(
+            f"graph.measurements and graph.information must have {m} rows to match graph.edges, "
+            f"got {Z.shape} and {information.shape}"
+        )
+    asymmetric = ~np.all(information == np.swapaxes(information, -1, -2), axis=(-2, -1))
+    if asymmetric.any():
+        raise ValueError(
+            f"graph.information[{int(np.argmax(asymmetric))}] is not symmetric (the file holds "
+            "only the upper triangle)"
+        )
+    fixed = np.asarray(graph.fixed, dtype=bool)
+    if fixed.shape != (n,):
+        raise ValueError(f"graph.fixed must have shape ({n},), got {fixed.shape}")
+    text = graph._rotation_text
+    if text is not None and text.kind != fmt.kind:
+        text = None
+
+    lines: list[str] = []
+    if graph.poses is not None:
+        T = _host.float64_array(graph.poses, "graph.poses", (4, 4))
+        if T.shape[0] != n:
+            raise ValueError(f"graph.poses must have shape ({n}, 4, 4), got {T.shape}")
+        rotations = _rotations(fmt, T, text.vertices if text is not None else None)
+        for vertex_id, t, r in zip(ids, T[:, :3, 3], rotations):
+            lines.append(" ".join([fmt.vertex, _text(vertex_id), *map(_text, (*t, *r))]))
+    else:
+        named = np.zeros(n, dtype=bool)
+        named[edges.ravel()] = True
+        if not named.all():
+            raise ValueError(
+                f"graph.poses is None and vertex id {ids[int(np.argmin(named))]} is in no edge: "
+                "a file without vertex lines cannot hold it"
+            )
+    lines += [f"FIX {_text(vertex_id)}" for vertex_id in ids[fixed]]
+    if fmt is _TORO:
+        information = _swap_halves(information)  # GTSAM's (omega, v), as load3D reads EDGE3
+    upper = information[:, _UPPER[0], _UPPER[1]]
+    rotations = _rotations(fmt, Z, text.edges if text is not None else None)
+    for (i, j), t, r, u in zip(edges, Z[:, :3, 3], rotations, upper):
+        numbers = " ".join(map(_text, (*t, *r, *u)))
+        lines.append(f"{fmt.edge} {_text(ids[i])} {_text(ids[j])} {numbers}")
+    with open(path, "w", encoding="utf-8") as f:
+        f.write("".join(line + "\n" for line in lines))
+
+
+def _rotations(fmt: _GraphFormat, T: np.ndarray, read: np.ndarray | None) -> np.ndarray:
+    """The rotation fields of (k, 4, 4) frames: the numbers they were read from where those
+    still give the rotation bit for bit, the canonical conversion of the matrix elsewhere."""
+    R = T[:, :3, :3]
+    rotations = fmt.from_matrix(R)
+    if read is not None and read.shape == rotations.shape:
+        R_read = fmt.to_matrix(read)
+        same = np.all((R_read == R) & (np.signbit(R_read) == np.signbit(R)), axis=(-2, -1))
+        rotations[same] = fmt.canonical(read[same])
+    return rotations
+
+
+def read_g2o(path: str | os.PathLike) -> PoseGraph:
+    """Reads a 3D pose graph in g2o's format (`VERTEX_SE3:QUAT`, `EDGE_SE3:QUAT`, `FIX`).
+
+    Lines, one record each (g2o's types_slam3d; GTSAM's `readG2o(path, is3D=True)`):
+
+        VERTEX_SE3:QUAT id x y z qx qy qz qw
+        EDGE_SE3:QUAT id1 id2 x y z qx qy qz qw I11 I12 ... I16 I22 ... I26 ... I66
+        FIX id [id ...]
+
+    A vertex is `T_world_vertex` (translation, then the quaternion scalar last); an edge is
+    the measured `T_id1_id2` and the 21 entries of its information matrix's upper triangle,
+    row by row, in g2o's order (translation x y z, then rotation), which is jaxframes'
+    `(v, omega)`: they are kept as they are. Quaternions are normalised (the rotation of
+    `q / |q|`). `#` comment lines and blank lines are skipped.
+
+    Conventions: the information is taken, as GTSAM takes it, for the residual
+    `se3.log(inv(Z) @ inv(T_i) @ T_j)` in `(v, omega)` order. GTSAM 4.3 moves every block of
+    the matrix to its order `(omega, v)` (`P M P^T`, the off-diagonal blocks included; GTSAM
+    before 4.3 copied the off-diagonal blocks unmoved, which transposed them, borglab/gtsam
+    PR 1310). g2o's own solver measures an edge's rotation error by the quaternion's vector
+    part (about half the rotation vector, g2o's `toVectorMQT`), so the same file weights
+    rotations about 4 times less there than here and in GTSAM.
+
+    Args:
+      path: the file.
+
+    Returns:
+      A `PoseGraph`: `ids` in the order of the vertex lines (or of first mention by the edges
+      when the file has no vertex lines, `poses` then `None`), `edges` as row indices,
+      `information` in `(v, omega)` order, `fixed` from the `FIX` lines.
+
+    Raises:
+      ValueError: naming the file and line for a line with the wrong number of fields, a
+        non-number or non-finite number, a non-integer id, a vertex id that appears twice, an
+        edge from a vertex to itself, an edge or `FIX` naming a vertex id without a vertex line
+        (when the file has vertex lines), a quaternion of norm 0, an information matrix that
+        is not positive definite (Cholesky), or any other tag (`VERTEX3` and `EDGE3` are read
+        by `read_toro3d`; g2o's landmark, 2D and parameter tags are not pose-graph content
+        of this kind).
+    """
+    return _read_graph(path, _G2O)
+
+
+def write_g2o(path: str | os.PathLike, graph: PoseGraph) -> None:
+    """Writes a `PoseGraph` in g2o's format, floats in `repr` precision (see `read_g2o`).
+
+    The vertex lines (only when `graph.poses` is not `None`), one `FIX id` line per fixed
+    vertex, then the edge lines with the upper triangle of each information matrix, row by
+    row, in `(v, omega)` order (g2o's). Quaternions are the canonical (`w >= 0`) unit
+    quaternions of the rotations, except that a rotation `read_g2o` read and that is still
+    the same, bit for bit, is written with the file's own four numbers (sign made
+    canonical): so `read_g2o(write_g2o(read_g2o(f)))` gives the same arrays as
+    `read_g2o(f)`, and a second write the same bytes.
+
+    Args:
+      path: the file (overwritten).
+      graph: the graph; `poses` and `measurements` rigid.
+
+    Raises:
+      ValueError: for inconsistent shapes, repeated ids, edge indices out of range, an
+        information matrix that is not exactly symmetric, or, when `poses` is `None`, an id
+        that no edge names (a file without vertex lines cannot hold it).
+    """
+    _write_graph(path, graph, _G2O)
+
+
+def read_toro3d(
+    path: str | os.PathLike, *, default_information: np.ndarray | None = None
+) -> PoseGraph:
+    """Reads a 3D pose graph in TORO's text format as GTSAM reads it (`VERTEX3`, `EDGE3`).
+
+    Lines, one record each (TORO's `.graph` files; GTSAM's `load3D` and `readG2o(path,
+    is3D=True)`, with the data sets `sphere2500.txt` and `sphere_smallnoise.graph`):
+
+        VERTEX3 id x y z roll pitch yaw
+        EDGE3 id1 id2 x y z roll pitch yaw I11 I12 ... I16 I22 ... I26 ... I66
+        FIX id [id ...]
+
+    Rotations are Euler angles in radians, `R = Rz(yaw) @ Ry(pitch) @ Rx(roll)` (GTSAM's
+    `Rot3::Ypr(yaw, pitch, roll)` = `Rot3::RzRyRx(roll, pitch, yaw)`; `so3.from_euler(
+    [roll, pitch, yaw], "xyz")`). A vertex is `T_world_vertex`, an edge the measured
+    `T_id1_id2`. The 21 numbers are the upper triangle of the information matrix, row by
+    row, taken as GTSAM's `load3D` takes them: in GTSAM's tangent order `(omega, v)`
+    (rotation first), converted here to jaxframes' `(v, omega)` by `P M P^T`,
+    `P = [3, 4, 5, 0, 1, 2]`. (TORO itself orders them x y z roll pitch yaw, for its own
+    Euler-angle error; GTSAM's reading is the one its published optima refer to.) `FIX` is
+    g2o's tag, accepted here too so that fixed vertices survive a round trip. `#` comment
+    lines and blank lines are skipped.
+
+    Args:
+      path: the file.
+      default_information: optional (6, 6) symmetric positive definite information, in
+        `(v, omega)` order, for `EDGE3` lines that end after the angles (as in
+        `sphere_smallnoise.graph`); without it such a line is an error. (GTSAM's `load3D`
+        reads no further than the first such line.)
+
+    Returns:
+      A `PoseGraph` (see `read_g2o`): `poses` `None` when the file has no `VERTEX3` lines,
+      `ids` then in the order the edges name them; `information` in `(v, omega)` order.
+
+    Raises:
+      ValueError: naming the file and line for the errors listed in `read_g2o` (the tags
+        `VERTEX_SE3:QUAT` and `EDGE_SE3:QUAT` are read by `read_g2o`), and for a
+        `default_information` that is not a symmetric positive definite (6, 6) matrix.
+    """
+    return _read_graph(path, _TORO, default_information)
+
+
+def write_toro3d(path: str | os.PathLike, graph: PoseGraph) -> None:
+    """Writes a `PoseGraph` in TORO's 3D format as GTSAM's `load3D` reads it (see
+    `read_toro3d`), floats in `repr` precision.
+
+    The `VERTEX3` lines (only when `graph.poses` is not `None`), one `FIX id` line per fixed
+    vertex, then the `EDGE3` lines, each with the upper triangle of its information matrix
+    in GTSAM's order `(omega, v)`. Angles are `roll, pitch, yaw` of
+    `R = Rz(yaw) @ Ry(pitch) @ Rx(roll)`, pitch in `[-pi/2, pi/2]` (yaw 0 at gimbal lock),
+    except that a rotation `read_toro3d` read and that is still the same, bit for bit, is
+    written with the file's own angles, so a read -> write -> read cycle gives the same
+    arrays and a second write the same bytes.
+
+    Args:
+      path: the file (overwritten).
+      graph: the graph; `poses` and `measurements` rigid.
+
+    Raises:
+      ValueError: as `write_g2o`.
+    """
+    _write_graph(path, graph, _TORO)
