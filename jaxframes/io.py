@@ -996,12 +996,14 @@ def read_g2o(path: str | os.PathLike) -> PoseGraph:
     `q / |q|`). `#` comment lines and blank lines are skipped.
 
     Conventions: the information is taken, as GTSAM takes it, for the residual
-    `se3.log(inv(Z) @ inv(T_i) @ T_j)` in `(v, omega)` order. GTSAM 4.3 moves every block of
-    the matrix to its order `(omega, v)` (`P M P^T`, the off-diagonal blocks included; GTSAM
-    before 4.3 copied the off-diagonal blocks unmoved, which transposed them, borglab/gtsam
-    PR 1310). g2o's own solver measures an edge's rotation error by the quaternion's vector
-    part (about half the rotation vector, g2o's `toVectorMQT`), so the same file weights
-    rotations about 4 times less there than here and in GTSAM.
+    `se3.log(inv(Z) @ inv(T_i) @ T_j)` in `(v, omega)` order. GTSAM 4.3.0 moves every block
+    of the matrix to its order `(omega, v)`: `P M P^T`, the off-diagonal blocks included.
+    Older GTSAM releases copied the off-diagonal blocks unmoved, which transposes them
+    (reported in borglab/gtsam PR 1310): for a file whose off-diagonal blocks are not
+    symmetric, they hold another matrix than this reader returns. g2o's own solver measures
+    an edge's error by the residual pose's translation and its quaternion's vector part (g2o's
+    `toVectorMQT`), about half the rotation vector, so that the same file weights rotation
+    errors about 4 times less there than here and in GTSAM.
 
     Args:
       path: the file.
@@ -1064,10 +1066,11 @@ def read_toro3d(
     `T_id1_id2`. The 21 numbers are the upper triangle of the information matrix, row by
     row, taken as GTSAM's `load3D` takes them: in GTSAM's tangent order `(omega, v)`
     (rotation first), converted here to jaxframes' `(v, omega)` by `P M P^T`,
-    `P = [3, 4, 5, 0, 1, 2]`. (TORO itself orders them x y z roll pitch yaw, for its own
-    Euler-angle error; GTSAM's reading is the one its published optima refer to.) `FIX` is
-    g2o's tag, accepted here too so that fixed vertices survive a round trip. `#` comment
-    lines and blank lines are skipped.
+    `P = [3, 4, 5, 0, 1, 2]`. This is GTSAM's reading, which the optima it reports (such as
+    sphere2500's) refer to; a file written for another solver's reading of the numbers
+    (translation first, or for an Euler-angle error) means another matrix. `FIX` is g2o's
+    tag, accepted here too so that fixed vertices survive a round trip. `#` comment lines and
+    blank lines are skipped.
 
     Args:
       path: the file.
