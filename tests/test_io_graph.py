@@ -62,29 +62,33 @@ def _gtsam_information(factor) -> np.ndarray:
 
 def _compare_with_gtsam(gtsam, graph: io.PoseGraph, path, factors=None) -> None:
     """Every vertex pose, edge pose and information matrix of `graph` against GTSAM's
-    `readG2o(path, is3D=True)` (= `load3D`), to 1e-12 (relative for the information)."""
+    `readG2o(path, is3D=True)` (= `load3D`), to 1e-12 (relative for the information); with
+    `factors`, only the poses of GTSAM's first `factors` edges."""
     factor_graph, values = gtsam.readG2o(os.fspath(path), True)
     if graph.poses is None:
         assert values.size() == 0
     else:
         assert sorted(values.keys()) == sorted(graph.ids.tolist())
-        for row, vertex_id in enumerate(graph.ids.tolist()):
-            T = values.atPose3(vertex_id).matrix()
-            np.testing.assert_allclose(graph.poses[row], T, rtol=0, atol=1e-12)
+        T = np.stack([values.atPose3(vertex_id).matrix() for vertex_id in graph.ids.tolist()])
+        np.testing.assert_allclose(graph.poses, T, rtol=0, atol=1e-12)
     count = len(graph.edges) if factors is None else factors
     assert factor_graph.size() == count
+    keys, measured, information = [], [], []
     for k in range(count):
         factor = factor_graph.at(k)
         assert isinstance(factor, gtsam.BetweenFactorPose3)
-        i, j = graph.edges[k]
-        assert list(factor.keys()) == [graph.ids[i], graph.ids[j]]
-        np.testing.assert_allclose(
-            graph.measurements[k], factor.measured().matrix(), rtol=0, atol=1e-12
-        )
+        keys.append(list(factor.keys()))
+        measured.append(factor.measured().matrix())
         if factors is None:
-            info = _gtsam_information(factor)
-            scale = np.abs(info).max()
-            np.testing.assert_allclose(graph.information[k], info, rtol=0, atol=1e-12 * scale)
+            information.append(_gtsam_information(factor))
+    np.testing.assert_array_equal(graph.ids[graph.edges[:count]], np.reshape(keys, (count, 2)))
+    np.testing.assert_allclose(
+        graph.measurements[:count], np.reshape(measured, (count, 4, 4)), rtol=0, atol=1e-12
+    )
+    if factors is None:
+        info = np.reshape(information, (count, 6, 6))
+        scale = np.abs(info).max(axis=(1, 2), keepdims=True)
+        assert np.all(np.abs(graph.information - info) <= 1e-12 * scale)
 
 
 def _check_graph_arrays(graph: io.PoseGraph) -> None:
