@@ -8,6 +8,7 @@ from . import _frames, _homogeneous
 from . import camera as camera
 from . import convert as convert
 from . import io as io
+from . import lsq as lsq
 from . import optim as optim
 from . import pose as pose
 from . import quaternion as quaternion
@@ -51,6 +52,7 @@ __all__ = [
     "identity",
     "invert",
     "io",
+    "lsq",
     "invert_rigid",
     "is_rigid",
     "optim",

@@ -574,14 +574,33 @@ def _stopping_tests(state: _State, best: _Accepted, step: _Step, options: _Optio
     small_gradient = jnp.max(gradient, axis=-1) <= options.gradient_tolerance * (1 + best.cost)
     # A damping this large means no step decreases the cost any more: a minimum.
     stuck = (best.damping > 1 / eps(dtype)) | ~step.solved
-    status = jnp.select(
-        [
-            ~jnp.isfinite(best.cost),
-            small_gradient,
-            best.small_decrease | small_predicted,
-            small_step | stuck,
-            iteration >= options.max_iterations,
-        ],
+    status = _status(
+        invalid=~jnp.isfinite(best.cost),
+        small_gradient=small_gradient,
+        small_decrease=best.small_decrease | small_predicted,
+        small_step=small_step | stuck,
+        at_limit=iteration >= options.max_iterations,
+    )
+    # A step too small to be worth evaluating is still taken: it can change the cost only
+    # by about eps, and it makes the pose as accurate as the iteration after it would.
+    take_step = (small_proposed & (status == Status.CONVERGED_STEP)) | (
+        small_predicted & (status == Status.CONVERGED_COST)
+    )
+    return _Stop(iteration=iteration, step_size=step_size, status=status, take_step=take_step)
+
+
+def _status(
+    *,
+    invalid: jax.Array,
+    small_gradient: jax.Array,
+    small_decrease: jax.Array,
+    small_step: jax.Array,
+    at_limit: jax.Array,
+) -> jax.Array:
+    """The int32 `Status` of Levenberg-Marquardt's stopping tests, in order of precedence
+    (`_RUNNING` when none holds); shared by `refine` and `lsq.solve`."""
+    return jnp.select(
+        [invalid, small_gradient, small_decrease, small_step, at_limit],
         [
             jnp.int32(Status.INVALID_INPUT),
             jnp.int32(Status.CONVERGED_GRADIENT),
@@ -591,12 +610,6 @@ def _stopping_tests(state: _State, best: _Accepted, step: _Step, options: _Optio
         ],
         jnp.int32(_RUNNING),
     )
-    # A step too small to be worth evaluating is still taken: it can change the cost only
-    # by about eps, and it makes the pose as accurate as the iteration after it would.
-    take_step = (small_proposed & (status == Status.CONVERGED_STEP)) | (
-        small_predicted & (status == Status.CONVERGED_COST)
-    )
-    return _Stop(iteration=iteration, step_size=step_size, status=status, take_step=take_step)
 
 
 def _record_cost(history: jax.Array, iteration: jax.Array, cost: jax.Array) -> jax.Array:

@@ -1,0 +1,998 @@
+"""Sparse nonlinear least squares on SE(3), SO(3) and Euclidean variables (public as `lsq`).
+
+A problem is a set of named variable groups (`values["poses"]`: (n, 4, 4) frames, ...) and a
+list of factor groups. A factor group holds many factors of one kind: one residual function
+of a few variables (`residual(T_i, T_j, data) -> (r,)`), the rows of the variables each factor
+reads, per-factor data, information matrices and a robust loss. Every factor of a group is
+evaluated in one vectorised call, and its Jacobian is taken by forward-mode autodiff in the
+tangent space of the right perturbation (`retract(T, d) = T @ exp(d)`, as everywhere in
+jaxframes).
+
+The cost is `1/2 sum_k rho(|r_k|^2_{Omega_k})` (GTSAM's and Ceres' convention, so final costs
+compare directly), minimised by Levenberg-Marquardt. The damped normal equations are solved
+without forming a dense (n x n) system: by Cholesky factorisation of their block-tridiagonal
+form after a bandwidth-reducing ordering of the variables, or by preconditioned conjugate
+gradients (block-Jacobi preconditioner, matrix-free: products with the Jacobian's blocks,
+gathered and scattered by variable row).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+from collections.abc import Callable, Mapping, Sequence
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax.typing import ArrayLike
+
+from . import _frames, _se3, _so3
+from ._jit import _is_tracer
+from ._pose import _RUNNING, LOSSES, _ok, _robust, _status
+
+__all__ = [
+    "Factor",
+    "KINDS",
+    "LINEAR_SOLVERS",
+    "Result",
+    "between",
+    "chain_odometry",
+    "factor",
+    "prior",
+    "solve",
+]
+
+#: Variable kinds and their tangent dimension (None: the vector's own length).
+KINDS = {"se3": 6, "so3": 3, "euclidean": None}
+LINEAR_SOLVERS = ("auto", "cholesky", "pcg")
+# "auto" factorises while the band (the block size of `_solve_banded`) is at most this.
+_BAND_LIMIT = 2000
+
+
+@functools.partial(
+    jax.tree_util.register_dataclass,
+    data_fields=["indices", "data", "sqrt_information", "loss_scale"],
+    meta_fields=["residual", "variables", "loss", "linearise"],
+)
+@dataclasses.dataclass(frozen=True)
+class Factor:
+    """A group of factors of one kind. Build it with `factor`, `between` or `prior`.
+
+    Attributes:
+      residual: `residual(x_1, ..., x_k, data) -> (r,)` for one factor: `x_a` one value of
+        the a-th variable group ((4, 4), (3, 3) or (d,)), `data` the factor's slice of `data`.
+      variables: the names of the k variable groups it reads, in argument order.
+      indices: k (m,) int32 arrays, the rows of those groups that each factor reads.
+      data: a pytree of (m, ...) arrays, the per-factor data.
+      sqrt_information: (m, r, r) upper-triangular `U` with `U^T U = Omega` (the whitened
+        residual is `U r`), or None for the identity.
+      loss: "l2", "huber" or "cauchy" on the whitened squared norm.
+      loss_scale: the robust loss's scale `c` (in whitened units).
+      linearise: None (Jacobians by forward-mode autodiff) or `linearise(x_1, ..., x_k, data)
+        -> (r, J)` for one factor, J (r, D) the analytic Jacobian in the tangent spaces of the
+        right perturbations of its variables, side by side.
+    """
+
+    residual: Callable[..., jax.Array]
+    variables: tuple[str, ...]
+    indices: tuple[jax.Array, ...]
+    data: Any
+    sqrt_information: jax.Array | None
+    loss: str
+    loss_scale: jax.Array
+    linearise: Callable[..., tuple[jax.Array, jax.Array]] | None = None
+
+    @property
+    def count(self) -> int:
+        return int(self.indices[0].shape[0])
+
+
+@functools.partial(
+    jax.tree_util.register_dataclass,
+    data_fields=[
+        "values",
+        "cost",
+        "iterations",
+        "cost_history",
+        "ok",
+        "status",
+        "gradient_norm",
+        "linear_iterations",
+    ],
+    meta_fields=[],
+)
+@dataclasses.dataclass(frozen=True)
+class Result:
+    """The outcome of `solve`.
+
+    Attributes:
+      values: the optimised variables, `{name: array}` as given.
+      cost: final cost `1/2 sum_k rho(|r_k|^2_{Omega_k})`.
+      iterations: int32 Levenberg-Marquardt iterations (accepted and rejected steps).
+      cost_history: (max_iterations,) the cost after each iteration, NaN after the stop.
+      ok: whether the result is usable: a `CONVERGED_*` status.
+      status: int32 `pose.Status` code.
+      gradient_norm: the largest entry of the final gradient (in the tangent space).
+      linear_iterations: int32 conjugate-gradient iterations in all (0 for "cholesky").
+    """
+
+    values: dict[str, jax.Array]
+    cost: jax.Array
+    iterations: jax.Array
+    cost_history: jax.Array
+    ok: jax.Array
+    status: jax.Array
+    gradient_norm: jax.Array
+    linear_iterations: jax.Array
+
+
+# ----------------------------------------------------------------------------------------------
+# Building factors
+
+
+def factor(
+    residual: Callable[..., jax.Array],
+    variables: Sequence[str],
+    indices: Sequence[ArrayLike],
+    data: Any = (),
+    information: ArrayLike | None = None,
+    *,
+    loss: str = "l2",
+    loss_scale: float = 1.0,
+    linearise: Callable[..., tuple[jax.Array, jax.Array]] | None = None,
+) -> Factor:
+    """A group of m factors of one kind (see `Factor`), with its information matrices.
+
+    Args:
+      residual: `residual(x_1, ..., x_k, data) -> (r,)` for one factor.
+      variables: the names of the k variable groups it reads.
+      indices: k integer arrays (m,): the row of each group that factor reads.
+      data: a pytree of (m, ...) arrays handed to `residual` one factor at a time.
+      information: (m, r, r) symmetric positive-definite information matrices, or None
+        for the identity.
+      loss: "l2", "huber" or "cauchy".
+      loss_scale: the robust loss's scale, in whitened units.
+      linearise: an analytic `(r, J)` of one factor (see `Factor`), or None for autodiff.
+
+    Returns:
+      The `Factor`.
+
+    Raises:
+      ValueError: for mismatched counts or shapes, an unknown loss, or an information
+        matrix that is not positive definite (naming the first bad factor).
+    """
+    variables = tuple(variables)
+    if len(indices) != len(variables):
+        raise ValueError(
+            f"indices must have one array per variable ({len(variables)}), got {len(indices)}"
+        )
+    if loss not in LOSSES:
+        raise ValueError(f"loss must be one of {LOSSES}, got {loss!r}")
+    rows = tuple(jnp.asarray(i) for i in indices)
+    for name, i in zip(variables, rows, strict=True):
+        if i.ndim != 1 or not jnp.issubdtype(i.dtype, jnp.integer):
+            raise ValueError(
+                f"indices for {name!r} must be a 1-d integer array, got {i.dtype}{i.shape}"
+            )
+    m = rows[0].shape[0]
+    if any(i.shape[0] != m for i in rows):
+        raise ValueError(f"indices must have the same length, got {[i.shape[0] for i in rows]}")
+    for leaf in jax.tree_util.tree_leaves(data):
+        if jnp.ndim(leaf) == 0 or jnp.shape(leaf)[0] != m:
+            raise ValueError(
+                f"every data array must have a leading axis of {m}, got {jnp.shape(leaf)}"
+            )
+    dtype = jnp.result_type(*[x for x in jax.tree_util.tree_leaves(data)] or [float])
+    if information is None:
+        sqrt_information = None
+    else:
+        omega = jnp.asarray(information)
+        dtype = jnp.result_type(dtype, omega.dtype)
+        if omega.ndim != 3 or omega.shape[0] != m or omega.shape[1] != omega.shape[2]:
+            raise ValueError(f"information must have shape ({m}, r, r), got {omega.shape}")
+        if _concrete(omega):
+            host = np.asarray(omega, np.float64)
+            symmetric = np.all(
+                np.abs(host - np.swapaxes(host, 1, 2))
+                <= 1e-9 * np.abs(host).max(axis=(1, 2), keepdims=True),
+                axis=(1, 2),
+            )
+            definite = np.all(np.linalg.eigvalsh(host) > 0, axis=1)
+            bad = ~(symmetric & definite)
+            if bad.any():
+                k = int(np.argmax(bad))
+                raise ValueError(f"information[{k}] is not symmetric positive definite")
+        sqrt_information = jnp.swapaxes(jnp.linalg.cholesky(omega), -1, -2)
+    return Factor(
+        residual=residual,
+        variables=variables,
+        indices=tuple(i.astype(jnp.int32) for i in rows),
+        data=data,
+        sqrt_information=sqrt_information,
+        loss=loss,
+        loss_scale=jnp.asarray(loss_scale, dtype),
+        linearise=linearise,
+    )
+
+
+def _concrete(x: Any) -> bool:
+    return not _is_tracer(x)
+
+
+def _between_residual(T_i: jax.Array, T_j: jax.Array, Z: jax.Array) -> jax.Array:
+    # log(Z^-1 T_i^-1 T_j), GTSAM's BetweenFactor<Pose3>, in (v, omega) order.
+    E = _frames.compose(_frames.invert_rigid(Z), _frames.compose(_frames.invert_rigid(T_i), T_j))
+    return _se3.log(E)
+
+
+def _between_linearise(T_i: jax.Array, T_j: jax.Array, Z: jax.Array):
+    """`(e, [J_i, J_j])` of the between residual: with `E = Z^-1 T_i^-1 T_j`, moving `T_j` by
+    `exp(d)` moves E by `exp(d)`, and moving `T_i` moves it by `exp(-Ad(T_j^-1 T_i) d)`, so
+    `J_j = Jr^-1(e)` and `J_i = -Jr^-1(e) Ad(T_j^-1 T_i)` (Barfoot 2017, sec. 7.1.8)."""
+    T_ij = _frames.compose(_frames.invert_rigid(T_i), T_j)
+    e = _se3.log(_frames.compose(_frames.invert_rigid(Z), T_ij))
+    J_j = _se3.right_jacobian_inverse(e)
+    J_i = -J_j @ _se3.adjoint(_frames.invert_rigid(T_ij))
+    return e, jnp.concatenate([J_i, J_j], axis=-1)
+
+
+def _prior_residual(T: jax.Array, Z: jax.Array) -> jax.Array:
+    return _se3.log(_frames.compose(_frames.invert_rigid(Z), T))
+
+
+def _prior_linearise(T: jax.Array, Z: jax.Array):
+    """`(e, Jr^-1(e))` of the prior residual `e = log(Z^-1 T)`."""
+    e = _prior_residual(T, Z)
+    return e, _se3.right_jacobian_inverse(e)
+
+
+def between(
+    variable: str,
+    i: ArrayLike,
+    j: ArrayLike,
+    measurements: ArrayLike,
+    information: ArrayLike | None = None,
+    *,
+    loss: str = "l2",
+    loss_scale: float = 1.0,
+) -> Factor:
+    """SE(3) between factors: residual `log(Z^-1 T_i^-1 T_j)` (GTSAM's `BetweenFactor<Pose3>`).
+
+    Args:
+      variable: the name of the SE(3) variable group.
+      i, j: (m,) rows of the two poses of each factor.
+      measurements: (m, 4, 4) measured `T_i_j` (pose j in frame i).
+      information: (m, 6, 6) information matrices in `(v, omega)` order, or None.
+      loss, loss_scale: as in `factor`.
+
+    Returns:
+      The `Factor`.
+    """
+    return _se3_factor(
+        _between_residual,
+        _between_linearise,
+        (i, j),
+        variable,
+        measurements,
+        information,
+        loss,
+        loss_scale,
+    )
+
+
+def prior(
+    variable: str,
+    i: ArrayLike,
+    measurements: ArrayLike,
+    information: ArrayLike | None = None,
+    *,
+    loss: str = "l2",
+    loss_scale: float = 1.0,
+) -> Factor:
+    """SE(3) prior factors: residual `log(Z^-1 T_i)` (GTSAM's `PriorFactor<Pose3>`).
+
+    Args:
+      variable: the name of the SE(3) variable group.
+      i: (m,) rows of the poses.
+      measurements: (m, 4, 4) the prior poses.
+      information: (m, 6, 6) information matrices in `(v, omega)` order, or None.
+      loss, loss_scale: as in `factor`.
+
+    Returns:
+      The `Factor`.
+    """
+    return _se3_factor(
+        _prior_residual,
+        _prior_linearise,
+        (i,),
+        variable,
+        measurements,
+        information,
+        loss,
+        loss_scale,
+    )
+
+
+def _se3_factor(residual, linearise, indices, variable, measurements, information, loss, scale):
+    """A factor group of (m, 4, 4) measured poses on one SE(3) variable group."""
+    Z = jnp.asarray(measurements)
+    if Z.ndim != 3 or Z.shape[1:] != (4, 4):
+        raise ValueError(f"measurements must have shape (m, 4, 4), got {Z.shape}")
+    variables = (variable,) * len(indices)
+    return factor(
+        residual,
+        variables,
+        indices,
+        Z,
+        information,
+        loss=loss,
+        loss_scale=scale,
+        linearise=linearise,
+    )
+
+
+def chain_odometry(edges: ArrayLike, measurements: ArrayLike, count: int) -> np.ndarray:
+    """Initial poses by chaining the odometry edges `k -> k + 1` from `T_0 = I` (host NumPy,
+    float64): `T_{k+1} = T_k Z_{k,k+1}`, the first such edge of each k.
+
+    Args:
+      edges: (m, 2) rows `(i, j)` of the between factors.
+      measurements: (m, 4, 4) their measured `T_i_j`.
+      count: the number of poses n.
+
+    Returns:
+      (n, 4, 4) float64 poses.
+
+    Raises:
+      ValueError: if some pose k + 1 has no edge `k -> k + 1`.
+    """
+    edges = np.asarray(edges)
+    Z = np.asarray(measurements, np.float64)
+    first = {}
+    for k, (a, b) in enumerate(edges.tolist()):
+        if b == a + 1 and a not in first:
+            first[a] = k
+    missing = [k for k in range(count - 1) if k not in first]
+    if missing:
+        raise ValueError(f"no odometry edge {missing[0]} -> {missing[0] + 1} to chain")
+    T = np.empty((count, 4, 4))
+    T[0] = np.eye(4)
+    for k in range(count - 1):
+        T[k + 1] = T[k] @ Z[first[k]]
+    return T
+
+
+# ----------------------------------------------------------------------------------------------
+# The problem's layout
+
+
+@dataclasses.dataclass(frozen=True)
+class _Layout:
+    """Where each variable group's tangent lives in the stacked step vector (static)."""
+
+    names: tuple[str, ...]
+    kinds: tuple[str, ...]
+    counts: tuple[int, ...]
+    dims: tuple[int, ...]
+
+    def offset(self, name: str) -> int:
+        k = self.names.index(name)
+        return sum(c * d for c, d in zip(self.counts[:k], self.dims[:k], strict=True))
+
+    @property
+    def size(self) -> int:
+        return sum(c * d for c, d in zip(self.counts, self.dims, strict=True))
+
+    def split(self, x: jax.Array) -> dict[str, jax.Array]:
+        parts, start = {}, 0
+        for name, c, d in zip(self.names, self.counts, self.dims, strict=True):
+            parts[name] = x[start : start + c * d].reshape(c, d)
+            start += c * d
+        return parts
+
+
+def _kind_of(name: str, value: jax.Array) -> str:
+    if value.ndim == 3 and value.shape[1:] == (4, 4):
+        return "se3"
+    if value.ndim == 3 and value.shape[1:] == (3, 3):
+        return "so3"
+    if value.ndim == 2:
+        return "euclidean"
+    raise ValueError(
+        f"values[{name!r}] must have shape (n, 4, 4) (SE(3)), (n, 3, 3) (SO(3)) or (n, d) "
+        f"(Euclidean), got {value.shape}"
+    )
+
+
+def _layout(values: Mapping[str, jax.Array]) -> _Layout:
+    names = tuple(sorted(values))
+    kinds = tuple(_kind_of(n, values[n]) for n in names)
+    dims = tuple(KINDS[k] or values[n].shape[1] for n, k in zip(names, kinds, strict=True))
+    return _Layout(names, kinds, tuple(values[n].shape[0] for n in names), dims)
+
+
+def _retract(kind: str, x: jax.Array, d: jax.Array) -> jax.Array:
+    if kind == "se3":
+        return _frames.compose(x, _se3.exp(d))
+    if kind == "so3":
+        return x @ _so3.exp(d)
+    return x + d
+
+
+# ----------------------------------------------------------------------------------------------
+# Linearisation
+
+
+@dataclasses.dataclass(frozen=True)
+class _Block:
+    """One factor group linearised: whitened, reweighted Jacobians and residuals.
+
+    Attributes:
+      J: (m, r, D) Jacobians, D the summed tangent dimensions of the factor's variables.
+      r: (m, r) residuals.
+      columns: (m, D) their positions in the stacked step vector.
+      rows: per variable argument, the (m,) rows of its group.
+      names: per variable argument, its group (static).
+    """
+
+    J: jax.Array
+    r: jax.Array
+    columns: jax.Array
+    rows: tuple[jax.Array, ...]
+    names: tuple[str, ...]
+
+
+jax.tree_util.register_dataclass(
+    _Block, data_fields=["J", "r", "columns", "rows"], meta_fields=["names"]
+)
+
+
+def _columns(f: Factor, layout: _Layout) -> jax.Array:
+    parts = []
+    for name, i in zip(f.variables, f.indices, strict=True):
+        d = layout.dims[layout.names.index(name)]
+        parts.append(layout.offset(name) + i[:, None] * d + jnp.arange(d, dtype=jnp.int32)[None, :])
+    return jnp.concatenate(parts, axis=1)
+
+
+def _linearise_group(f: Factor, layout: _Layout, values, free) -> tuple[_Block, jax.Array]:
+    """The group's `_Block` (reweighted for the robust loss, fixed columns zeroed) and cost."""
+    args = [values[n][i] for n, i in zip(f.variables, f.indices, strict=True)]
+    dims = [layout.dims[layout.names.index(n)] for n in f.variables]
+
+    def autodiff(*a):
+        def at(deltas):
+            xs = [
+                _retract(layout.kinds[layout.names.index(n)], x, d)
+                for n, x, d in zip(f.variables, a[:-1], deltas, strict=True)
+            ]
+            r = f.residual(*xs, a[-1])
+            return r, r
+
+        zeros = [jnp.zeros((d,), a[0].dtype) for d in dims]
+        J, r = jax.jacfwd(at, has_aux=True)(zeros)
+        return r, jnp.concatenate(J, axis=-1)
+
+    r, J = jax.vmap(f.linearise or autodiff)(*args, f.data)
+    U = f.sqrt_information
+    if U is not None:
+        r, J = jnp.einsum("mij,mj->mi", U, r), jnp.einsum("mij,mjd->mid", U, J)
+    s = jnp.sum(r * r, axis=-1)
+    rho, weight = _robust(s, f.loss, f.loss_scale)
+    root = jnp.sqrt(weight)
+    columns = _columns(f, layout)
+    J = J * root[:, None, None] * free[columns][:, None, :]
+    block = _Block(J=J, r=r * root[:, None], columns=columns, rows=f.indices, names=f.variables)
+    return block, 0.5 * jnp.sum(rho)
+
+
+def _gradient(blocks: Sequence[_Block], size: int, dtype) -> jax.Array:
+    g = jnp.zeros((size,), dtype)
+    for b in blocks:
+        g = g.at[b.columns].add(jnp.einsum("mrd,mr->md", b.J, b.r))
+    return g
+
+
+def _normal_product(blocks: Sequence[_Block], x: jax.Array) -> jax.Array:
+    """`J^T J x` without forming `J^T J`."""
+    out = jnp.zeros_like(x)
+    for b in blocks:
+        u = jnp.einsum("mrd,md->mr", b.J, x[b.columns])
+        out = out.at[b.columns].add(jnp.einsum("mrd,mr->md", b.J, u))
+    return out
+
+
+def _model_decrease(blocks: Sequence[_Block], g: jax.Array, x: jax.Array) -> jax.Array:
+    """`-(g.x + |J x|^2 / 2)`: the decrease of the Gauss-Newton model for the step x."""
+    quadratic = sum(jnp.sum(jnp.einsum("mrd,md->mr", b.J, x[b.columns]) ** 2) for b in blocks)
+    return -(jnp.dot(g, x) + 0.5 * quadratic)
+
+
+# ----------------------------------------------------------------------------------------------
+# Linear solvers
+
+
+def _diagonal_blocks(blocks: Sequence[_Block], layout: _Layout, dtype) -> dict[str, jax.Array]:
+    """The (n_g, d_g, d_g) diagonal blocks of `J^T J`, per variable group."""
+    out = {
+        name: jnp.zeros((c, d, d), dtype)
+        for name, c, d in zip(layout.names, layout.counts, layout.dims, strict=True)
+    }
+    for b in blocks:
+        start = 0
+        for name, rows in zip(b.names, b.rows, strict=True):
+            d = layout.dims[layout.names.index(name)]
+            J = b.J[:, :, start : start + d]
+            out[name] = out[name].at[rows].add(jnp.einsum("mrd,mre->mde", J, J))
+            start += d
+    return out
+
+
+def _scaling(diagonal: jax.Array, damping: jax.Array) -> jax.Array:
+    """Marquardt's `damping diag(J^T J)`, floored so that unobserved directions stay damped."""
+    floor = jnp.finfo(diagonal.dtype).eps * jnp.maximum(jnp.max(diagonal), 1.0)
+    return damping * jnp.maximum(diagonal, floor)
+
+
+def _solve_banded(blocks, g, damping, free, position, band: int):
+    """The damped system by Cholesky factorisation of its block-tridiagonal form.
+
+    The unknowns are ordered by `position` (`_ordering`) so that every factor's columns lie
+    within `band` positions of each other; cut into blocks of `band`, the matrix is then
+    block tridiagonal, and its Cholesky factor too: one dense `band`-sized factorisation,
+    triangular solve and product per block (a scan), no dense (n x n) system.
+    """
+    n = g.shape[0]
+    count = -(-n // band)
+    size = count * band
+    dtype = g.dtype
+    # The diagonal blocks D_k and the blocks S_k below them (rows of block k + 1, columns of
+    # block k), written into one array: entry (p, q) of the permuted matrix, p >= q.
+    D = jnp.zeros((count, band, band), dtype)
+    S = jnp.zeros((count, band, band), dtype)  # S[count - 1] stays zero
+    diagonal = jnp.zeros((n,), dtype)
+    for b in blocks:
+        JtJ = jnp.einsum("mrd,mre->mde", b.J, b.J)
+        p = position[b.columns][:, :, None]
+        q = position[b.columns][:, None, :]
+        row, col = p // band, q // band
+        same = row == col
+        D = D.at[jnp.where(same, row, count), p % band, q % band].add(JtJ, mode="drop")
+        below = row == col + 1
+        S = S.at[jnp.where(below, col, count), p % band, q % band].add(JtJ, mode="drop")
+        diagonal = diagonal.at[b.columns].add(jnp.sum(b.J * b.J, axis=1))
+    added = jnp.ones((size,), dtype).at[position].set(_scaling(diagonal, damping) + (1 - free))
+    D = D + jax.vmap(jnp.diag)(added.reshape(count, band))
+    rhs = jnp.zeros((size,), dtype).at[position].set(-g).reshape(count, band)
+
+    def factor_step(previous, blocks_k):
+        D_k, S_k, b_k = blocks_k
+        L_prev, y_prev = previous
+        L_kk = jnp.linalg.cholesky(D_k - L_prev @ L_prev.T)
+        y_k = jax.scipy.linalg.solve_triangular(L_kk, b_k - L_prev @ y_prev, lower=True)
+        # The block below: S_k L_kk^-T.
+        L_next = jax.scipy.linalg.solve_triangular(L_kk, S_k.T, lower=True).T
+        return (L_next, y_k), (L_kk, L_next, y_k)
+
+    zero = (jnp.zeros((band, band), dtype), jnp.zeros((band,), dtype))
+    _, (L_diag, L_below, y) = jax.lax.scan(factor_step, zero, (D, S, rhs))
+
+    def back_step(x_next, blocks_k):
+        L_kk, L_below_k, y_k = blocks_k
+        x_k = jax.scipy.linalg.solve_triangular(L_kk.T, y_k - L_below_k.T @ x_next, lower=False)
+        return x_k, x_k
+
+    _, x = jax.lax.scan(back_step, jnp.zeros((band,), dtype), (L_diag, L_below, y), reverse=True)
+    x = x.reshape(-1)[position]
+    return x, jnp.all(jnp.isfinite(x)), jnp.int32(0)
+
+
+def _ordering(layout: _Layout, factors: Sequence[Factor]) -> tuple[np.ndarray, int]:
+    """`(position, band)` on the host: the position of each unknown in an order of the
+    variables with a small bandwidth (their natural order or reverse Cuthill-McKee's, whichever
+    is narrower), and that bandwidth in unknowns (the block size of `_solve_banded`)."""
+    starts = {n: layout.offset(n) for n in layout.names}
+    dims = dict(zip(layout.names, layout.dims, strict=True))
+    # Variables numbered across groups; each factor links the variables it reads.
+    number = {n: sum(layout.counts[:k]) for k, n in enumerate(layout.names)}
+    total = sum(layout.counts)
+    links = [
+        np.stack(
+            [number[n] + np.asarray(i) for n, i in zip(f.variables, f.indices, strict=True)], axis=1
+        )
+        for f in factors
+    ]
+    width = np.concatenate([np.full(c, d) for c, d in zip(layout.counts, layout.dims, strict=True)])
+    first_column = np.concatenate(
+        [
+            starts[n] + np.arange(c) * dims[n]
+            for n, c in zip(layout.names, layout.counts, strict=True)
+        ]
+    )
+
+    def band_of(order):
+        rank = np.empty(total, np.int64)
+        rank[order] = np.arange(total)
+        start = np.concatenate([[0], np.cumsum(width[order])])[rank]  # first position per variable
+        band = int(width.max())
+        for pairs in links:
+            lo = np.min(start[pairs], axis=1)
+            hi = np.max(start[pairs] + width[pairs], axis=1)
+            band = max(band, int(np.max(hi - lo)) if len(pairs) else 0)
+        return start, band
+
+    candidates = [np.arange(total), _reverse_cuthill_mckee(total, links)]
+    start, band = min((band_of(o) for o in candidates), key=lambda sb: sb[1])
+    position = np.empty(layout.size, np.int64)
+    for v in range(total):
+        position[first_column[v] : first_column[v] + width[v]] = start[v] + np.arange(width[v])
+    return position.astype(np.int32), band
+
+
+def _reverse_cuthill_mckee(total: int, links: Sequence[np.ndarray]) -> np.ndarray:
+    """Reverse Cuthill-McKee order of the variable graph (Cuthill and McKee 1969; George 1971):
+    breadth first from a vertex of least degree, neighbours by increasing degree, reversed."""
+    neighbours: list[set[int]] = [set() for _ in range(total)]
+    for pairs in links:
+        for a in range(pairs.shape[1]):
+            for b in range(pairs.shape[1]):
+                if a != b:
+                    for u, v in zip(pairs[:, a].tolist(), pairs[:, b].tolist(), strict=True):
+                        if u != v:
+                            neighbours[u].add(v)
+    degree = np.array([len(s) for s in neighbours])
+    order, seen = [], np.zeros(total, bool)
+    for root in np.argsort(degree, kind="stable"):
+        if seen[root]:
+            continue
+        seen[root] = True
+        queue = [int(root)]
+        while queue:
+            u = queue.pop(0)
+            order.append(u)
+            for v in sorted(neighbours[u], key=lambda w: (degree[w], w)):
+                if not seen[v]:
+                    seen[v] = True
+                    queue.append(v)
+    return np.asarray(order[::-1])
+
+
+def _solve_pcg(blocks, layout, g, damping, free, tolerance, max_iterations):
+    dtype = g.dtype
+    diagonal = _normal_product_diagonal(blocks, layout.size, dtype)
+    scaling = _scaling(diagonal, damping) + (1 - free)
+    # Block-Jacobi preconditioner: the inverse of each variable's damped diagonal block.
+    diagonal_blocks = _diagonal_blocks(blocks, layout, dtype)
+    damped = layout.split(scaling)
+    inverses = [
+        jnp.linalg.inv(diagonal_blocks[name] + jax.vmap(jnp.diag)(damped[name]))
+        for name in layout.names
+    ]
+
+    def precondition(r):
+        parts = layout.split(r)
+        return jnp.concatenate(
+            [
+                jnp.einsum("nde,ne->nd", M, parts[name]).reshape(-1)
+                for name, M in zip(layout.names, inverses, strict=True)
+            ]
+        )
+
+    def product(x):
+        return _normal_product(blocks, x) + scaling * x
+
+    b = -g
+    b_norm = jnp.sqrt(jnp.dot(b, b))
+    z = precondition(b)
+    init = (jnp.zeros_like(b), b, z, z, jnp.dot(b, z), jnp.int32(0))
+
+    def cond(c):
+        _, r, _, _, _, k = c
+        return (k < max_iterations) & (jnp.sqrt(jnp.dot(r, r)) > tolerance * b_norm)
+
+    def body(c):
+        x, r, z, p, rz, k = c
+        Ap = product(p)
+        alpha = rz / jnp.dot(p, Ap)
+        x = x + alpha * p
+        r = r - alpha * Ap
+        z = precondition(r)
+        rz_new = jnp.dot(r, z)
+        p = z + (rz_new / rz) * p
+        return x, r, z, p, rz_new, k + 1
+
+    x, _, _, _, _, k = jax.lax.while_loop(cond, body, init)
+    return x, jnp.all(jnp.isfinite(x)), k
+
+
+def _normal_product_diagonal(blocks: Sequence[_Block], size: int, dtype) -> jax.Array:
+    d = jnp.zeros((size,), dtype)
+    for b in blocks:
+        d = d.at[b.columns].add(jnp.sum(b.J * b.J, axis=1))
+    return d
+
+
+# ----------------------------------------------------------------------------------------------
+# Levenberg-Marquardt
+
+
+@dataclasses.dataclass(frozen=True)
+class _Options:
+    linear_solver: str
+    max_iterations: int
+    step_tolerance: float
+    cost_tolerance: float
+    gradient_tolerance: float
+    initial_damping: float
+    linear_tolerance: float
+    max_linear_iterations: int
+    band: int
+
+
+@dataclasses.dataclass(frozen=True)
+class _State:
+    """The LM state between iterations.
+
+    Attributes:
+      values, blocks, cost, g: the best variables, their linearisation, cost and gradient.
+      trial: the candidate variables the next iteration evaluates.
+      predicted: the decrease of the cost that the model predicts for the candidate.
+      step_size: `|step|` from the best variables to the candidate.
+      damping: the Marquardt damping that produced the candidate.
+      iteration, status, history, linear_iterations: as in `Result`.
+    """
+
+    values: dict[str, jax.Array]
+    blocks: tuple[_Block, ...]
+    cost: jax.Array
+    g: jax.Array
+    trial: dict[str, jax.Array]
+    predicted: jax.Array
+    step_size: jax.Array
+    damping: jax.Array
+    iteration: jax.Array
+    status: jax.Array
+    history: jax.Array
+    linear_iterations: jax.Array
+
+
+jax.tree_util.register_dataclass(
+    _State,
+    data_fields=[f.name for f in dataclasses.fields(_State)],
+    meta_fields=[],
+)
+
+
+def _linearise(factors, layout, values, free):
+    blocks, cost = [], 0.0
+    for f in factors:
+        block, c = _linearise_group(f, layout, values, free)
+        blocks.append(block)
+        cost = cost + c
+    dtype = blocks[0].J.dtype
+    return tuple(blocks), jnp.asarray(cost, dtype), _gradient(blocks, layout.size, dtype)
+
+
+def _move(layout: _Layout, values, x: jax.Array):
+    steps = layout.split(x)
+    return {
+        name: jax.vmap(functools.partial(_retract, kind))(values[name], steps[name])
+        for name, kind in zip(layout.names, layout.kinds, strict=True)
+    }
+
+
+def _where(condition: jax.Array, a, b):
+    return jax.tree_util.tree_map(lambda x, y: jnp.where(condition, x, y), a, b)
+
+
+def _iterate(state: _State, factors, layout: _Layout, free, position, options: _Options) -> _State:
+    """One LM iteration: the candidate linearised (its cost, Jacobians and gradient in one
+    pass), accepted if its cost is lower (the first, the start, if finite), the damping
+    adapted by the gain ratio (Nielsen 1999), the next damped step solved, and the stopping
+    tests."""
+    blocks, cost, g = _linearise(factors, layout, state.trial, free)
+    first = state.iteration == 0
+    decrease = state.cost - cost
+    accept = jnp.isfinite(cost) & (first | (decrease > 0))
+    gain = decrease / jnp.where(state.predicted > 0, state.predicted, 1.0)
+    damping = jnp.where(
+        first,
+        state.damping,
+        jnp.where(
+            accept,
+            state.damping * jnp.maximum(1 / 3, 1 - (2 * gain - 1) ** 3),
+            state.damping * 2,
+        ),
+    )
+    values = _where(accept, state.trial, state.values)
+    blocks = _where(accept, blocks, state.blocks)
+    best_cost = jnp.where(accept, cost, state.cost)
+    g = jnp.where(accept, g, state.g)
+    if options.linear_solver == "cholesky":
+        x, solved, k = _solve_banded(blocks, g, damping, free, position, options.band)
+    else:
+        x, solved, k = _solve_pcg(
+            blocks,
+            layout,
+            g,
+            damping,
+            free,
+            options.linear_tolerance,
+            options.max_linear_iterations,
+        )
+    iteration = state.iteration + 1
+    step_size = jnp.sqrt(jnp.dot(x, x))
+    scale = jnp.sqrt(sum(jnp.sum(v * v) for v in values.values()))
+    step_tolerance = options.step_tolerance * (1 + scale)
+    small_gradient = jnp.max(jnp.abs(g)) <= options.gradient_tolerance * (1 + best_cost)
+    small_decrease = accept & ~first & (decrease <= options.cost_tolerance * state.cost)
+    # A rejected step this small, or a proposed one: the minimum is closer than that.
+    small_step = (~first & (state.step_size <= step_tolerance)) | (
+        solved & (step_size <= step_tolerance)
+    )
+    stuck = (damping > 1 / jnp.finfo(g.dtype).eps) | ~solved
+    status = _status(
+        invalid=~jnp.isfinite(best_cost),
+        small_gradient=small_gradient,
+        small_decrease=small_decrease,
+        small_step=small_step | stuck,
+        at_limit=iteration >= options.max_iterations,
+    )
+    return _State(
+        values=values,
+        blocks=blocks,
+        cost=best_cost,
+        g=g,
+        trial=_move(layout, values, x),
+        predicted=_model_decrease(blocks, g, x),
+        step_size=step_size,
+        damping=damping,
+        iteration=iteration,
+        status=status,
+        history=state.history.at[state.iteration].set(best_cost),
+        linear_iterations=state.linear_iterations + k,
+    )
+
+
+@functools.partial(jax.jit, static_argnames=("options",))
+def _solve(values, factors, fixed, position, options: _Options) -> Result:
+    layout = _layout(values)
+    free = jnp.concatenate(
+        [
+            jnp.repeat(~fixed[n], d).astype(values[n].dtype)
+            for n, d in zip(layout.names, layout.dims, strict=True)
+        ]
+    )
+    dtype = free.dtype
+    # Shapes of the linearisation, for the loop state (the first iteration evaluates the start).
+    shapes = jax.eval_shape(lambda v: _linearise(factors, layout, v, free), values)
+    blocks, _, g = jax.tree_util.tree_map(lambda a: jnp.zeros(a.shape, a.dtype), shapes)
+    zero = jnp.zeros((), dtype)
+    state = _State(
+        values=dict(values),
+        blocks=blocks,
+        cost=jnp.asarray(jnp.inf, dtype),
+        g=g,
+        trial=dict(values),
+        predicted=zero,
+        step_size=jnp.asarray(jnp.inf, dtype),
+        damping=jnp.asarray(options.initial_damping, dtype),
+        iteration=jnp.int32(0),
+        status=jnp.int32(_RUNNING),
+        history=jnp.full((options.max_iterations,), jnp.nan, dtype),
+        linear_iterations=jnp.int32(0),
+    )
+    state = jax.lax.while_loop(
+        lambda s: s.status == _RUNNING,
+        lambda s: _iterate(s, factors, layout, free, position, options),
+        state,
+    )
+    return Result(
+        values=state.values,
+        cost=state.cost,
+        iterations=state.iteration,
+        cost_history=state.history,
+        ok=_ok(state.status),
+        status=state.status,
+        gradient_norm=jnp.max(jnp.abs(state.g)),
+        linear_iterations=state.linear_iterations,
+    )
+
+
+def solve(
+    values: Mapping[str, ArrayLike],
+    factors: Sequence[Factor],
+    *,
+    fixed: Mapping[str, ArrayLike] | None = None,
+    linear_solver: str = "auto",
+    max_iterations: int = 100,
+    step_tolerance: float = 1e-10,
+    cost_tolerance: float = 1e-12,
+    gradient_tolerance: float = 1e-10,
+    initial_damping: float = 1e-4,
+    linear_tolerance: float = 1e-10,
+    max_linear_iterations: int = 1000,
+) -> Result:
+    """Minimises `1/2 sum_k rho(|r_k|^2_{Omega_k})` over the variables by Levenberg-Marquardt.
+
+    Args:
+      values: `{name: array}` initial variables: (n, 4, 4) rigid frames (SE(3), moved by
+        `T @ exp(d)`), (n, 3, 3) rotations (SO(3), `R @ exp(d)`) or (n, d) vectors.
+      factors: factor groups (`factor`, `between`, `prior`) reading these variables.
+      fixed: `{name: (n,) bool}` variables held constant (default none).
+      linear_solver: "cholesky" (the damped system ordered for a small bandwidth, by reverse
+        Cuthill-McKee or as given, and factorised as a block-tridiagonal matrix of blocks of
+        that bandwidth; exact), "pcg" (conjugate gradients with a block-Jacobi
+        preconditioner, matrix-free) or "auto" (cholesky while the bandwidth is at most 2000
+        unknowns).
+      max_iterations: the most LM iterations (accepted and rejected steps).
+      step_tolerance: stop when `|step| <= step_tolerance (1 + |x|)`.
+      cost_tolerance: stop when an accepted step decreases the cost by at most
+        `cost_tolerance * cost`.
+      gradient_tolerance: stop when the largest gradient entry is at most
+        `gradient_tolerance (1 + cost)`.
+      initial_damping: the first Marquardt damping.
+      linear_tolerance: conjugate gradients stop at a residual of `linear_tolerance |g|`.
+      max_linear_iterations: the most conjugate-gradient iterations per step.
+
+    Returns:
+      A `Result` (status codes of `pose.Status`).
+
+    Raises:
+      ValueError: for a factor reading an unknown variable group or rows out of range, bad
+        shapes, or an unknown linear solver.
+    """
+    if linear_solver not in LINEAR_SOLVERS:
+        raise ValueError(f"linear_solver must be one of {LINEAR_SOLVERS}, got {linear_solver!r}")
+    if not factors:
+        raise ValueError("factors must not be empty")
+    arrays = {name: jnp.asarray(v) for name, v in values.items()}
+    layout = _layout(arrays)
+    for f in factors:
+        for name, i in zip(f.variables, f.indices, strict=True):
+            if name not in arrays:
+                raise ValueError(
+                    f"a factor reads {name!r}, which is not among values {sorted(arrays)}"
+                )
+            n = arrays[name].shape[0]
+            if _concrete(i) and i.size and (int(jnp.min(i)) < 0 or int(jnp.max(i)) >= n):
+                raise ValueError(f"a factor reads rows of {name!r} outside [0, {n})")
+    mask = {}
+    for name, v in arrays.items():
+        m = (
+            jnp.zeros((v.shape[0],), bool)
+            if not fixed or name not in fixed
+            else jnp.asarray(fixed[name])
+        )
+        if m.shape != (v.shape[0],) or m.dtype != bool:
+            raise ValueError(
+                f"fixed[{name!r}] must be a ({v.shape[0]},) bool array, got {m.dtype}{m.shape}"
+            )
+        mask[name] = m
+    concrete = all(_concrete(i) for f in factors for i in f.indices)
+    position, band = (
+        _ordering(layout, factors) if concrete and linear_solver != "pcg" else (None, 0)
+    )
+    if linear_solver == "cholesky" and position is None:
+        raise ValueError(
+            "linear_solver='cholesky' orders the unknowns from the factors' indices, which must "
+            "be concrete (NumPy arrays, or constants inside your jit), not traced"
+        )
+    if linear_solver == "auto":
+        linear_solver = "cholesky" if position is not None and band <= _BAND_LIMIT else "pcg"
+    options = _Options(
+        linear_solver=linear_solver,
+        max_iterations=max_iterations,
+        step_tolerance=step_tolerance,
+        cost_tolerance=cost_tolerance,
+        gradient_tolerance=gradient_tolerance,
+        initial_damping=initial_damping,
+        linear_tolerance=linear_tolerance,
+        max_linear_iterations=max_linear_iterations,
+        band=band if linear_solver == "cholesky" else 0,
+    )
+    if linear_solver != "cholesky":
+        position = np.zeros((0,), np.int32)
+    return _solve(arrays, tuple(factors), mask, jnp.asarray(position), options)

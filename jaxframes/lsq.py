@@ -1,0 +1,24 @@
+"""Sparse nonlinear least squares on SE(3), SO(3) and Euclidean variables: pose graphs and
+user-written factors, solved by Levenberg-Marquardt (see `solve`)."""
+
+from ._lsq import KINDS as KINDS
+from ._lsq import LINEAR_SOLVERS as LINEAR_SOLVERS
+from ._lsq import Factor as Factor
+from ._lsq import Result as Result
+from ._lsq import between as between
+from ._lsq import chain_odometry as chain_odometry
+from ._lsq import factor as factor
+from ._lsq import prior as prior
+from ._lsq import solve as solve
+
+__all__ = [
+    "Factor",
+    "KINDS",
+    "LINEAR_SOLVERS",
+    "Result",
+    "between",
+    "chain_odometry",
+    "factor",
+    "prior",
+    "solve",
+]
