@@ -84,10 +84,6 @@ class Factor:
     loss_scale: jax.Array
     linearise: Callable[..., tuple[jax.Array, jax.Array]] | None = None
 
-    @property
-    def count(self) -> int:
-        return int(self.indices[0].shape[0])
-
 
 @functools.partial(
     jax.tree_util.register_dataclass,
@@ -552,7 +548,6 @@ def _solve_banded(blocks, g, damping, free, position, band: int):
     # block k), written into one array: entry (p, q) of the permuted matrix, p >= q.
     D = jnp.zeros((count, band, band), dtype)
     S = jnp.zeros((count, band, band), dtype)  # S[count - 1] stays zero
-    diagonal = jnp.zeros((n,), dtype)
     for b in blocks:
         JtJ = jnp.einsum("mrd,mre->mde", b.J, b.J)
         p = position[b.columns][:, :, None]
@@ -562,7 +557,7 @@ def _solve_banded(blocks, g, damping, free, position, band: int):
         D = D.at[jnp.where(same, row, count), p % band, q % band].add(JtJ, mode="drop")
         below = row == col + 1
         S = S.at[jnp.where(below, col, count), p % band, q % band].add(JtJ, mode="drop")
-        diagonal = diagonal.at[b.columns].add(jnp.sum(b.J * b.J, axis=1))
+    diagonal = _normal_product_diagonal(blocks, n, dtype)
     added = jnp.ones((size,), dtype).at[position].set(_scaling(diagonal, damping) + (1 - free))
     D = D + jax.vmap(jnp.diag)(added.reshape(count, band))
     rhs = jnp.zeros((size,), dtype).at[position].set(-g).reshape(count, band)

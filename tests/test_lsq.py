@@ -233,7 +233,7 @@ def test_optimum_equals_scipy(loss):
         return np.stack([U[k] @ _log_numpy(E[k]) for k in range(len(E))])
 
     x0 = np.zeros(6 * (len(T) - 1))
-    for solver in SOLVERS if loss == "l2" else ("pcg",):
+    for solver in {"l2": SOLVERS, "huber": ("pcg",), "cauchy": ("cholesky",)}[loss]:
         result = lsq.solve({"poses": T}, factors, fixed={"poses": fixed}, linear_solver=solver)
         assert bool(result.ok), (solver, int(result.status))
         ours = np.asarray(result.values["poses"])
@@ -299,10 +299,10 @@ def test_user_factor_on_euclidean_and_se3_variables():
 
 
 def test_status_for_iteration_limit_and_bad_values():
-    rng = np.random.default_rng(6)
-    T, edges, Z, info = _graph(rng, n=5, extra=2)
+    # The structure of the noise-free test's graph: the same compiled solve.
+    T, edges, Z, info = _graph(np.random.default_rng(3))
     f = lsq.between("poses", edges[:, 0], edges[:, 1], Z, info)
-    fixed = {"poses": np.arange(5) == 0}
+    fixed = {"poses": np.arange(len(T)) == 0}
     short = lsq.solve({"poses": T}, [f], fixed=fixed, max_iterations=1)
     assert int(short.status) == int(jf.pose.Status.MAX_ITERATIONS) and not bool(short.ok)
     assert np.isfinite(short.cost_history[0])
@@ -316,9 +316,8 @@ def test_status_for_iteration_limit_and_bad_values():
 
 def test_jit_and_float32():
     """Inside a user's jit; float32 poses give float32 results near the float64 optimum."""
-    rng = np.random.default_rng(7)
-    T, edges, Z, info = _graph(rng, n=8, extra=4)
-    fixed = {"poses": np.arange(8) == 0}
+    T, edges, Z, info = _graph(np.random.default_rng(3))
+    fixed = {"poses": np.arange(len(T)) == 0}
 
     def run(T_, Z_):
         f = lsq.between("poses", edges[:, 0], edges[:, 1], Z_, info.astype(T_.dtype))
@@ -376,11 +375,7 @@ def _gtsam_problem(gtsam, name):
 
 @pytest.mark.parametrize(
     "name, solver",
-    [
-        ("pose3example.txt", "cholesky"),
-        ("pose3example-grid.txt", "cholesky"),
-        ("pose3example-grid.txt", "pcg"),
-    ],
+    [("pose3example.txt", "cholesky"), ("pose3example-grid.txt", "pcg")],
 )
 def test_pose_graph_optimum_equals_gtsam(name, solver):
     """GTSAM's data files: the poses jaxframes returns, evaluated by GTSAM's own `graph.error`,

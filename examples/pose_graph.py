@@ -1,0 +1,131 @@
+"""Pose-graph optimisation: read a graph, chain its odometry, optimise, plot before and after.
+
+With GTSAM installed (`pip install gtsam`) it reads one of the graphs GTSAM ships
+(`--file`, default `pose3example-grid.txt`; `sphere2500.txt` takes minutes here); otherwise,
+or with `--generate`, it builds a noisy graph on a helix: odometry between consecutive poses
+and loop closures between poses one turn apart. Then it
+
+  1. reads the file with `jf.io.read_g2o` / `jf.io.read_toro3d` (or builds the graph),
+  2. starts from the file's vertices, or from the chained odometry when there are none
+     (`jf.lsq.chain_odometry`), holding the first pose fixed,
+  3. optimises with `jf.lsq.solve` (Levenberg-Marquardt, between factors `log(Z^-1 T_i^-1 T_j)`
+     weighted by the information matrices),
+  4. prints the cost before and after, the iterations and the status, and checks that the
+     optimum is a stationary point (its largest gradient entry below 1e-6 (1 + cost)),
+  5. writes a plot of the positions before and after (`--plot`, needs matplotlib).
+
+    python examples/pose_graph.py
+    python examples/pose_graph.py --file sphere2500.txt --plot sphere.png
+    python examples/pose_graph.py --generate --poses 400
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+import jax
+import numpy as np
+
+# Pose graphs are solved in float64, as GTSAM and Ceres solve them.
+jax.config.update("jax_enable_x64", True)
+
+import jaxframes as jf  # noqa: E402
+
+
+def generated(poses: int, seed: int = 0) -> jf.io.PoseGraph:
+    """A helix of `poses` frames, 40 per turn; odometry edges k -> k + 1 and loop closures
+    k -> k + 40, measured with noise of 0.01 (translation) and 0.005 rad (rotation)."""
+    rng = np.random.default_rng(seed)
+    turn = 40
+    angle = 2 * np.pi * np.arange(poses) / turn
+    T = np.tile(np.eye(4), (poses, 1, 1))
+    T[:, 0, 3], T[:, 1, 3], T[:, 2, 3] = (
+        5 * np.cos(angle),
+        5 * np.sin(angle),
+        0.05 * np.arange(poses),
+    )
+    T[:, :3, :3] = np.asarray(jf.so3.exp(np.stack([0 * angle, 0 * angle, angle], axis=-1)))
+    edges = [(k, k + 1) for k in range(poses - 1)] + [(k, k + turn) for k in range(poses - turn)]
+    edges = np.array(edges)
+    noise = rng.normal(size=(len(edges), 6)) * np.array([0.01] * 3 + [0.005] * 3)
+    Z = np.linalg.inv(T[edges[:, 0]]) @ T[edges[:, 1]] @ np.asarray(jf.se3.exp(noise))
+    information = np.tile(np.diag([1e4] * 3 + [4e4] * 3), (len(edges), 1, 1))
+    return jf.io.PoseGraph(
+        ids=np.arange(poses), poses=None, edges=edges, measurements=Z, information=information
+    )
+
+
+def read(name: str) -> jf.io.PoseGraph:
+    import gtsam
+
+    path = gtsam.findExampleDataFile(name)
+    with open(path) as f:
+        tag = f.readline().split()[0]
+    return (
+        jf.io.read_g2o(path)
+        if tag.startswith(("VERTEX_SE3", "EDGE_SE3"))
+        else (jf.io.read_toro3d(path))
+    )
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--file", default="pose3example-grid.txt", help="a GTSAM data file")
+    parser.add_argument("--generate", action="store_true", help="a generated helix graph")
+    parser.add_argument("--poses", type=int, default=200, help="poses of the generated graph")
+    parser.add_argument("--max-iterations", type=int, default=200)
+    parser.add_argument("--plot", help="write a plot of the positions to this file")
+    args = parser.parse_args(argv)
+
+    try:
+        import gtsam  # noqa: F401
+
+        have_data = not args.generate
+    except ImportError:
+        have_data = False
+    graph = read(args.file) if have_data else generated(args.poses)
+    name = args.file if have_data else f"generated helix ({args.poses} poses)"
+    n, m = len(graph.ids), len(graph.edges)
+    start = graph.poses
+    if start is None:
+        start = jf.lsq.chain_odometry(graph.edges, graph.measurements, n)
+    fixed = graph.fixed.copy()
+    fixed[0] = True
+    factors = [
+        jf.lsq.between(
+            "poses", graph.edges[:, 0], graph.edges[:, 1], graph.measurements, graph.information
+        )
+    ]
+    print(f"{name}: {n} poses, {m} edges")
+    result = jf.lsq.solve(
+        {"poses": start}, factors, fixed={"poses": fixed}, max_iterations=args.max_iterations
+    )
+    status = jf.pose.Status(int(result.status)).name
+    initial = float(result.cost_history[0])  # the first iteration evaluates the start
+    print(f"cost before {initial:.6g}, after {float(result.cost):.10g}")
+    print(f"{int(result.iterations)} iterations, status {status}")
+    # At the optimum the gradient vanishes, relative to the cost's own scale.
+    stationary = float(result.gradient_norm) <= 1e-6 * (1 + float(result.cost))
+    print(f"largest gradient entry {float(result.gradient_norm):.3g}: stationary {stationary}")
+    if args.plot:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+
+        figure = plt.figure(figsize=(10, 5))
+        for k, (title, T) in enumerate((("start", start), ("optimised", result.values["poses"]))):
+            axes = figure.add_subplot(1, 2, k + 1, projection="3d")
+            p = np.asarray(T)[:, :3, 3]
+            axes.plot(p[:, 0], p[:, 1], p[:, 2], lw=0.6)
+            cost = initial if k == 0 else float(result.cost)
+            axes.set_title(f"{title}: cost {cost:.4g}")
+        figure.tight_layout()
+        figure.savefig(args.plot, dpi=120)
+        print(f"plot: {args.plot}")
+    return 0 if bool(result.ok) and stationary else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
