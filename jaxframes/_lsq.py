@@ -18,6 +18,7 @@ gathered and scattered by variable row).
 
 from __future__ import annotations
 
+import collections
 import dataclasses
 import functools
 from collections.abc import Callable, Mapping, Sequence
@@ -30,6 +31,7 @@ from jax.typing import ArrayLike
 
 from . import _frames, _se3, _so3
 from ._jit import _is_tracer
+from ._matrix import matmul
 from ._pose import _RUNNING, LOSSES, _ok, _robust, _status
 
 __all__ = [
@@ -219,8 +221,7 @@ def _concrete(x: Any) -> bool:
 
 def _between_residual(T_i: jax.Array, T_j: jax.Array, Z: jax.Array) -> jax.Array:
     # log(Z^-1 T_i^-1 T_j), GTSAM's BetweenFactor<Pose3>, in (v, omega) order.
-    E = _frames.compose(_frames.invert_rigid(Z), _frames.compose(_frames.invert_rigid(T_i), T_j))
-    return _se3.log(E)
+    return _se3.local(Z, _frames.compose(_frames.invert_rigid(T_i), T_j))
 
 
 def _between_linearise(T_i: jax.Array, T_j: jax.Array, Z: jax.Array):
@@ -228,14 +229,14 @@ def _between_linearise(T_i: jax.Array, T_j: jax.Array, Z: jax.Array):
     `exp(d)` moves E by `exp(d)`, and moving `T_i` moves it by `exp(-Ad(T_j^-1 T_i) d)`, so
     `J_j = Jr^-1(e)` and `J_i = -Jr^-1(e) Ad(T_j^-1 T_i)` (Barfoot 2017, sec. 7.1.8)."""
     T_ij = _frames.compose(_frames.invert_rigid(T_i), T_j)
-    e = _se3.log(_frames.compose(_frames.invert_rigid(Z), T_ij))
+    e = _se3.local(Z, T_ij)
     J_j = _se3.right_jacobian_inverse(e)
     J_i = -J_j @ _se3.adjoint(_frames.invert_rigid(T_ij))
     return e, jnp.concatenate([J_i, J_j], axis=-1)
 
 
 def _prior_residual(T: jax.Array, Z: jax.Array) -> jax.Array:
-    return _se3.log(_frames.compose(_frames.invert_rigid(Z), T))
+    return _se3.local(Z, T)
 
 
 def _prior_linearise(T: jax.Array, Z: jax.Array):
@@ -411,9 +412,9 @@ def _layout(values: Mapping[str, jax.Array]) -> _Layout:
 
 def _retract(kind: str, x: jax.Array, d: jax.Array) -> jax.Array:
     if kind == "se3":
-        return _frames.compose(x, _se3.exp(d))
+        return _se3.retract(x, d)
     if kind == "so3":
-        return x @ _so3.exp(d)
+        return matmul(x, _so3.exp(d))
     return x + d
 
 
@@ -545,7 +546,7 @@ def _solve_banded(blocks, g, damping, free, position, band: int):
     size = count * band
     dtype = g.dtype
     # The diagonal blocks D_k and the blocks S_k below them (rows of block k + 1, columns of
-    # block k), written into one array: entry (p, q) of the permuted matrix, p >= q.
+    # block k): entry (p, q) of the permuted matrix, p >= q.
     D = jnp.zeros((count, band, band), dtype)
     S = jnp.zeros((count, band, band), dtype)  # S[count - 1] stays zero
     for b in blocks:
@@ -557,7 +558,7 @@ def _solve_banded(blocks, g, damping, free, position, band: int):
         D = D.at[jnp.where(same, row, count), p % band, q % band].add(JtJ, mode="drop")
         below = row == col + 1
         S = S.at[jnp.where(below, col, count), p % band, q % band].add(JtJ, mode="drop")
-    diagonal = _normal_product_diagonal(blocks, n, dtype)
+    diagonal = jnp.diagonal(D, axis1=1, axis2=2).reshape(-1)[position]
     added = jnp.ones((size,), dtype).at[position].set(_scaling(diagonal, damping) + (1 - free))
     D = D + jax.vmap(jnp.diag)(added.reshape(count, band))
     rhs = jnp.zeros((size,), dtype).at[position].set(-g).reshape(count, band)
@@ -588,8 +589,6 @@ def _ordering(layout: _Layout, factors: Sequence[Factor]) -> tuple[np.ndarray, i
     """`(position, band)` on the host: the position of each unknown in an order of the
     variables with a small bandwidth (their natural order or reverse Cuthill-McKee's, whichever
     is narrower), and that bandwidth in unknowns (the block size of `_solve_banded`)."""
-    starts = {n: layout.offset(n) for n in layout.names}
-    dims = dict(zip(layout.names, layout.dims, strict=True))
     # Variables numbered across groups; each factor links the variables it reads.
     number = {n: sum(layout.counts[:k]) for k, n in enumerate(layout.names)}
     total = sum(layout.counts)
@@ -599,13 +598,9 @@ def _ordering(layout: _Layout, factors: Sequence[Factor]) -> tuple[np.ndarray, i
         )
         for f in factors
     ]
+    # Tangent widths; a variable's unknowns are contiguous, in the same order as the variables.
     width = np.concatenate([np.full(c, d) for c, d in zip(layout.counts, layout.dims, strict=True)])
-    first_column = np.concatenate(
-        [
-            starts[n] + np.arange(c) * dims[n]
-            for n, c in zip(layout.names, layout.counts, strict=True)
-        ]
-    )
+    first_column = np.concatenate([[0], np.cumsum(width)[:-1]])
 
     def band_of(order):
         rank = np.empty(total, np.int64)
@@ -620,9 +615,7 @@ def _ordering(layout: _Layout, factors: Sequence[Factor]) -> tuple[np.ndarray, i
 
     candidates = [np.arange(total), _reverse_cuthill_mckee(total, links)]
     start, band = min((band_of(o) for o in candidates), key=lambda sb: sb[1])
-    position = np.empty(layout.size, np.int64)
-    for v in range(total):
-        position[first_column[v] : first_column[v] + width[v]] = start[v] + np.arange(width[v])
+    position = np.repeat(start - first_column, width) + np.arange(layout.size)
     return position.astype(np.int32), band
 
 
@@ -643,9 +636,9 @@ def _reverse_cuthill_mckee(total: int, links: Sequence[np.ndarray]) -> np.ndarra
         if seen[root]:
             continue
         seen[root] = True
-        queue = [int(root)]
+        queue = collections.deque([int(root)])
         while queue:
-            u = queue.pop(0)
+            u = queue.popleft()
             order.append(u)
             for v in sorted(neighbours[u], key=lambda w: (degree[w], w)):
                 if not seen[v]:
@@ -655,11 +648,12 @@ def _reverse_cuthill_mckee(total: int, links: Sequence[np.ndarray]) -> np.ndarra
 
 
 def _solve_pcg(blocks, layout, g, damping, free, tolerance, max_iterations):
-    dtype = g.dtype
-    diagonal = _normal_product_diagonal(blocks, layout.size, dtype)
-    scaling = _scaling(diagonal, damping) + (1 - free)
     # Block-Jacobi preconditioner: the inverse of each variable's damped diagonal block.
-    diagonal_blocks = _diagonal_blocks(blocks, layout, dtype)
+    diagonal_blocks = _diagonal_blocks(blocks, layout, g.dtype)
+    diagonal = jnp.concatenate(
+        [jnp.diagonal(diagonal_blocks[n], axis1=1, axis2=2).reshape(-1) for n in layout.names]
+    )
+    scaling = _scaling(diagonal, damping) + (1 - free)
     damped = layout.split(scaling)
     inverses = [
         jnp.linalg.inv(diagonal_blocks[name] + jax.vmap(jnp.diag)(damped[name]))
@@ -700,13 +694,6 @@ def _solve_pcg(blocks, layout, g, damping, free, tolerance, max_iterations):
 
     x, _, _, _, _, k = jax.lax.while_loop(cond, body, init)
     return x, jnp.all(jnp.isfinite(x)), k
-
-
-def _normal_product_diagonal(blocks: Sequence[_Block], size: int, dtype) -> jax.Array:
-    d = jnp.zeros((size,), dtype)
-    for b in blocks:
-        d = d.at[b.columns].add(jnp.sum(b.J * b.J, axis=1))
-    return d
 
 
 # ----------------------------------------------------------------------------------------------
