@@ -63,6 +63,12 @@ def _lines(path: str | os.PathLike, *, keep_blank: bool = False) -> Iterator[tup
 
 def _numbers(path, number: int, fields: list[str], what: str = "") -> list[float]:
     """Fields as finite floats, or a `ValueError` naming the file, line and field."""
+    try:  # the common case in one pass; a bad line is read again field by field
+        values = [float(field) for field in fields]
+    except ValueError:
+        values = []
+    if len(values) == len(fields) and all(map(math.isfinite, values)):
+        return values
     values = []
     for field in fields:
         try:
@@ -749,7 +755,7 @@ def _read_graph(path, fmt: _GraphFormat, default_information=None) -> PoseGraph:
                 )
             vertex_rows[vertex_id] = len(vertex_numbers)
             vertex_lines.append(number)
-            vertex_numbers.append(_graph_numbers(path, number, fields[2:]))
+            vertex_numbers.append(_numbers(path, number, fields[2:]))
         elif tag == fmt.edge:
             bare = default_information is not None and len(fields) == 3 + pose_width
             if len(fields) != 3 + pose_width + 21 and not bare:
@@ -767,7 +773,7 @@ def _read_graph(path, fmt: _GraphFormat, default_information=None) -> PoseGraph:
             id2 = _id(path, number, fields[2], "the second vertex id")
             if id1 == id2:
                 raise ValueError(f"{where}: {tag} from vertex {id1} to itself")
-            values = _graph_numbers(path, number, fields[3:])
+            values = _numbers(path, number, fields[3:])
             edge_ids.append((id1, id2))
             edge_lines.append(number)
             edge_numbers.append(values[:pose_width])
@@ -837,17 +843,6 @@ def _read_graph(path, fmt: _GraphFormat, default_information=None) -> PoseGraph:
     text = _RotationText(fmt.kind, vertices[:, 3:] if poses is not None else None, measured[:, 3:])
     object.__setattr__(graph, "_rotation_text", text)
     return graph
-
-
-def _graph_numbers(path, number: int, fields: list[str]) -> list[float]:
-    """`_numbers` with a fast path for a line of valid numbers (graphs have 30 per edge)."""
-    try:
-        values = [float(field) for field in fields]
-    except ValueError:
-        values = []
-    if len(values) == len(fields) and all(map(math.isfinite, values)):
-        return values
-    return _numbers(path, number, fields)  # raises, naming the field
 
 
 def _id(path, number: int, field: str, what: str) -> int:
