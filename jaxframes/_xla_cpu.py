@@ -393,6 +393,10 @@ _ATAN_Q = {
 }
 
 
+_RSQRT_START = {4: (jnp.int32, 0x5F375A86, 3), 8: (jnp.int64, 0x5FE6EB50C7B537A9, 4)}
+
+
+@jax.custom_jvp
 def rsqrt(x: jax.Array) -> jax.Array:
     """`1 / sqrt(x)` for positive normal `x`, by Newton's iteration from the exponent bits:
     multiplications and additions only, to 2 ulp in float32 and float64.
@@ -406,14 +410,6 @@ def rsqrt(x: jax.Array) -> jax.Array:
     float64). The derivative is `-y^3 / 2`, of the result. Plain twin: `jax.lax.rsqrt`, to
     which other dtypes go.
     """
-    return _rsqrt(x)
-
-
-_RSQRT_START = {4: (jnp.int32, 0x5F375A86, 3), 8: (jnp.int64, 0x5FE6EB50C7B537A9, 4)}
-
-
-@jax.custom_jvp
-def _rsqrt(x: jax.Array) -> jax.Array:
     if x.dtype not in (jnp.float32, jnp.float64):
         return jax.lax.rsqrt(x)
     int_dtype, magic, steps = _RSQRT_START[x.dtype.itemsize]
@@ -424,9 +420,9 @@ def _rsqrt(x: jax.Array) -> jax.Array:
     return y
 
 
-@_rsqrt.defjvp
+@rsqrt.defjvp
 def _rsqrt_jvp(primals, tangents):
-    y = _rsqrt(primals[0])
+    y = rsqrt(primals[0])
     return y, -0.5 * y * y * y * tangents[0]
 
 
