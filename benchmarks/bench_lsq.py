@@ -152,7 +152,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--files", nargs="*", default=["sphere2500.txt"])
     parser.add_argument("--repeats", type=int, default=3)
-    parser.add_argument("--solvers", nargs="*", default=["pcg"])
+    parser.add_argument("--solvers", nargs="*", default=["cholesky"])
     parser.add_argument("--out", type=Path, default=Path("benchmarks/results"))
     args = parser.parse_args()
     print(

@@ -10,15 +10,14 @@ jaxframes).
 
 The cost is `1/2 sum_k rho(|r_k|^2_{Omega_k})` (GTSAM's and Ceres' convention, so final costs
 compare directly), minimised by Levenberg-Marquardt. The damped normal equations are solved
-without forming a dense (n x n) system: by Cholesky factorisation of their block-tridiagonal
-form after a bandwidth-reducing ordering of the variables, or by preconditioned conjugate
+without forming a dense (n x n) system: by sparse Cholesky factorisation (`_sparse`: nested
+dissection, supernodes, multifrontal, batched by level), or by preconditioned conjugate
 gradients (block-Jacobi preconditioner, matrix-free: products with the Jacobian's blocks,
 gathered and scattered by variable row).
 """
 
 from __future__ import annotations
 
-import collections
 import dataclasses
 import functools
 from collections.abc import Callable, Mapping, Sequence
@@ -29,7 +28,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax.typing import ArrayLike
 
-from . import _frames, _se3, _so3
+from . import _frames, _se3, _so3, _sparse
 from ._jit import _is_tracer
 from ._matrix import matmul
 from ._pose import _RUNNING, LOSSES, _ok, _robust, _status
@@ -49,8 +48,9 @@ __all__ = [
 #: Variable kinds and their tangent dimension (None: the vector's own length).
 KINDS = {"se3": 6, "so3": 3, "euclidean": None}
 LINEAR_SOLVERS = ("auto", "cholesky", "pcg")
-# "auto" factorises while the band (the block size of `_solve_banded`) is at most this.
-_BAND_LIMIT = 2000
+# "auto" factorises while the fronts of the sparse Cholesky factorisation take at most this
+# many entries.
+_FRONT_LIMIT = 10**8
 
 
 @functools.partial(
@@ -533,118 +533,30 @@ def _scaling(diagonal: jax.Array, damping: jax.Array) -> jax.Array:
     return damping * jnp.maximum(diagonal, floor)
 
 
-def _solve_banded(blocks, g, damping, free, position, band: int):
-    """The damped system by Cholesky factorisation of its block-tridiagonal form.
-
-    The unknowns are ordered by `position` (`_ordering`) so that every factor's columns lie
-    within `band` positions of each other; cut into blocks of `band`, the matrix is then
-    block tridiagonal, and its Cholesky factor too: one dense `band`-sized factorisation,
-    triangular solve and product per block (a scan), no dense (n x n) system.
-    """
-    n = g.shape[0]
-    count = -(-n // band)
-    size = count * band
-    dtype = g.dtype
-    # The diagonal blocks D_k and the blocks S_k below them (rows of block k + 1, columns of
-    # block k): entry (p, q) of the permuted matrix, p >= q.
-    D = jnp.zeros((count, band, band), dtype)
-    S = jnp.zeros((count, band, band), dtype)  # S[count - 1] stays zero
-    for b in blocks:
-        JtJ = jnp.einsum("mrd,mre->mde", b.J, b.J)
-        p = position[b.columns][:, :, None]
-        q = position[b.columns][:, None, :]
-        row, col = p // band, q // band
-        same = row == col
-        D = D.at[jnp.where(same, row, count), p % band, q % band].add(JtJ, mode="drop")
-        below = row == col + 1
-        S = S.at[jnp.where(below, col, count), p % band, q % band].add(JtJ, mode="drop")
-    diagonal = jnp.diagonal(D, axis1=1, axis2=2).reshape(-1)[position]
-    added = jnp.ones((size,), dtype).at[position].set(_scaling(diagonal, damping) + (1 - free))
-    D = D + jax.vmap(jnp.diag)(added.reshape(count, band))
-    rhs = jnp.zeros((size,), dtype).at[position].set(-g).reshape(count, band)
-
-    def factor_step(previous, blocks_k):
-        D_k, S_k, b_k = blocks_k
-        L_prev, y_prev = previous
-        L_kk = jnp.linalg.cholesky(D_k - L_prev @ L_prev.T)
-        y_k = jax.scipy.linalg.solve_triangular(L_kk, b_k - L_prev @ y_prev, lower=True)
-        # The block below: S_k L_kk^-T.
-        L_next = jax.scipy.linalg.solve_triangular(L_kk, S_k.T, lower=True).T
-        return (L_next, y_k), (L_kk, L_next, y_k)
-
-    zero = (jnp.zeros((band, band), dtype), jnp.zeros((band,), dtype))
-    _, (L_diag, L_below, y) = jax.lax.scan(factor_step, zero, (D, S, rhs))
-
-    def back_step(x_next, blocks_k):
-        L_kk, L_below_k, y_k = blocks_k
-        x_k = jax.scipy.linalg.solve_triangular(L_kk.T, y_k - L_below_k.T @ x_next, lower=False)
-        return x_k, x_k
-
-    _, x = jax.lax.scan(back_step, jnp.zeros((band,), dtype), (L_diag, L_below, y), reverse=True)
-    x = x.reshape(-1)[position]
+def _solve_cholesky(blocks, g, damping, free, index, shape: _sparse.Shape):
+    """The damped system by sparse (supernodal, multifrontal) Cholesky factorisation."""
+    buffer = _sparse.assemble(shape, index, [jnp.einsum("mrd,mre->mde", b.J, b.J) for b in blocks])
+    diagonal = buffer[index["diagonal"]]
+    buffer = buffer.at[index["diagonal"]].add(_scaling(diagonal, damping) + (1 - free))
+    x = _sparse.solve(shape, index, _sparse.factorise(shape, index, buffer), -g)
     return x, jnp.all(jnp.isfinite(x)), jnp.int32(0)
 
 
-def _ordering(layout: _Layout, factors: Sequence[Factor]) -> tuple[np.ndarray, int]:
-    """`(position, band)` on the host: the position of each unknown in an order of the
-    variables with a small bandwidth (their natural order or reverse Cuthill-McKee's, whichever
-    is narrower), and that bandwidth in unknowns (the block size of `_solve_banded`)."""
-    # Variables numbered across groups; each factor links the variables it reads.
+def _pattern(layout: _Layout, factors: Sequence[Factor]) -> _sparse.Pattern:
+    """The sparsity pattern of the normal equations, analysed on the host: one block per
+    variable, coupled by the factors that read them together."""
     number = {n: sum(layout.counts[:k]) for k, n in enumerate(layout.names)}
-    total = sum(layout.counts)
-    links = [
+    widths = np.concatenate(
+        [np.full(c, d) for c, d in zip(layout.counts, layout.dims, strict=True)]
+    )
+    groups = [
         np.stack(
             [number[n] + np.asarray(i) for n, i in zip(f.variables, f.indices, strict=True)], axis=1
         )
         for f in factors
     ]
-    # Tangent widths; a variable's unknowns are contiguous, in the same order as the variables.
-    width = np.concatenate([np.full(c, d) for c, d in zip(layout.counts, layout.dims, strict=True)])
-    first_column = np.concatenate([[0], np.cumsum(width)[:-1]])
-
-    def band_of(order):
-        rank = np.empty(total, np.int64)
-        rank[order] = np.arange(total)
-        start = np.concatenate([[0], np.cumsum(width[order])])[rank]  # first position per variable
-        band = int(width.max())
-        for pairs in links:
-            lo = np.min(start[pairs], axis=1)
-            hi = np.max(start[pairs] + width[pairs], axis=1)
-            band = max(band, int(np.max(hi - lo)) if len(pairs) else 0)
-        return start, band
-
-    candidates = [np.arange(total), _reverse_cuthill_mckee(total, links)]
-    start, band = min((band_of(o) for o in candidates), key=lambda sb: sb[1])
-    position = np.repeat(start - first_column, width) + np.arange(layout.size)
-    return position.astype(np.int32), band
-
-
-def _reverse_cuthill_mckee(total: int, links: Sequence[np.ndarray]) -> np.ndarray:
-    """Reverse Cuthill-McKee order of the variable graph (Cuthill and McKee 1969; George 1971):
-    breadth first from a vertex of least degree, neighbours by increasing degree, reversed."""
-    neighbours: list[set[int]] = [set() for _ in range(total)]
-    for pairs in links:
-        for a in range(pairs.shape[1]):
-            for b in range(pairs.shape[1]):
-                if a != b:
-                    for u, v in zip(pairs[:, a].tolist(), pairs[:, b].tolist(), strict=True):
-                        if u != v:
-                            neighbours[u].add(v)
-    degree = np.array([len(s) for s in neighbours])
-    order, seen = [], np.zeros(total, bool)
-    for root in np.argsort(degree, kind="stable"):
-        if seen[root]:
-            continue
-        seen[root] = True
-        queue = collections.deque([int(root)])
-        while queue:
-            u = queue.popleft()
-            order.append(u)
-            for v in sorted(neighbours[u], key=lambda w: (degree[w], w)):
-                if not seen[v]:
-                    seen[v] = True
-                    queue.append(v)
-    return np.asarray(order[::-1])
+    group_widths = [[layout.dims[layout.names.index(n)] for n in f.variables] for f in factors]
+    return _sparse.analyse(widths, groups, group_widths)
 
 
 def _solve_pcg(blocks, layout, g, damping, free, tolerance, max_iterations):
@@ -710,7 +622,7 @@ class _Options:
     initial_damping: float
     linear_tolerance: float
     max_linear_iterations: int
-    band: int
+    pattern: _sparse.Shape | None
 
 
 @dataclasses.dataclass(frozen=True)
@@ -723,6 +635,8 @@ class _State:
       predicted: the decrease of the cost that the model predicts for the candidate.
       step_size: `|step|` from the best variables to the candidate.
       damping: the Marquardt damping that produced the candidate.
+      growth: the factor of the damping's next increase (Nielsen's nu: 2 after an accepted
+        step, doubled by each rejected one).
       iteration, status, history, linear_iterations: as in `Result`.
     """
 
@@ -734,6 +648,7 @@ class _State:
     predicted: jax.Array
     step_size: jax.Array
     damping: jax.Array
+    growth: jax.Array
     iteration: jax.Array
     status: jax.Array
     history: jax.Array
@@ -769,7 +684,7 @@ def _where(condition: jax.Array, a, b):
     return jax.tree_util.tree_map(lambda x, y: jnp.where(condition, x, y), a, b)
 
 
-def _iterate(state: _State, factors, layout: _Layout, free, position, options: _Options) -> _State:
+def _iterate(state: _State, factors, layout: _Layout, free, index, options: _Options) -> _State:
     """One LM iteration: the candidate linearised (its cost, Jacobians and gradient in one
     pass), accepted if its cost is lower (the first, the start, if finite), the damping
     adapted by the gain ratio (Nielsen 1999), the next damped step solved, and the stopping
@@ -785,15 +700,16 @@ def _iterate(state: _State, factors, layout: _Layout, free, position, options: _
         jnp.where(
             accept,
             state.damping * jnp.maximum(1 / 3, 1 - (2 * gain - 1) ** 3),
-            state.damping * 2,
+            state.damping * state.growth,
         ),
     )
+    growth = jnp.where(accept, 2.0, 2 * state.growth).astype(state.growth.dtype)
     values = _where(accept, state.trial, state.values)
     blocks = _where(accept, blocks, state.blocks)
     best_cost = jnp.where(accept, cost, state.cost)
     g = jnp.where(accept, g, state.g)
-    if options.linear_solver == "cholesky":
-        x, solved, k = _solve_banded(blocks, g, damping, free, position, options.band)
+    if options.pattern is not None:
+        x, solved, k = _solve_cholesky(blocks, g, damping, free, index, options.pattern)
     else:
         x, solved, k = _solve_pcg(
             blocks,
@@ -831,6 +747,7 @@ def _iterate(state: _State, factors, layout: _Layout, free, position, options: _
         predicted=_model_decrease(blocks, g, x),
         step_size=step_size,
         damping=damping,
+        growth=growth,
         iteration=iteration,
         status=status,
         history=state.history.at[state.iteration].set(best_cost),
@@ -839,7 +756,7 @@ def _iterate(state: _State, factors, layout: _Layout, free, position, options: _
 
 
 @functools.partial(jax.jit, static_argnames=("options",))
-def _solve(values, factors, fixed, position, options: _Options) -> Result:
+def _solve(values, factors, fixed, index, options: _Options) -> Result:
     layout = _layout(values)
     free = jnp.concatenate(
         [
@@ -861,6 +778,7 @@ def _solve(values, factors, fixed, position, options: _Options) -> Result:
         predicted=zero,
         step_size=jnp.asarray(jnp.inf, dtype),
         damping=jnp.asarray(options.initial_damping, dtype),
+        growth=jnp.asarray(2, dtype),
         iteration=jnp.int32(0),
         status=jnp.int32(_RUNNING),
         history=jnp.full((options.max_iterations,), jnp.nan, dtype),
@@ -868,7 +786,7 @@ def _solve(values, factors, fixed, position, options: _Options) -> Result:
     )
     state = jax.lax.while_loop(
         lambda s: s.status == _RUNNING,
-        lambda s: _iterate(s, factors, layout, free, position, options),
+        lambda s: _iterate(s, factors, layout, free, index, options),
         state,
     )
     return Result(
@@ -904,11 +822,11 @@ def solve(
         `T @ exp(d)`), (n, 3, 3) rotations (SO(3), `R @ exp(d)`) or (n, d) vectors.
       factors: factor groups (`factor`, `between`, `prior`) reading these variables.
       fixed: `{name: (n,) bool}` variables held constant (default none).
-      linear_solver: "cholesky" (the damped system ordered for a small bandwidth, by reverse
-        Cuthill-McKee or as given, and factorised as a block-tridiagonal matrix of blocks of
-        that bandwidth; exact), "pcg" (conjugate gradients with a block-Jacobi
-        preconditioner, matrix-free) or "auto" (cholesky while the bandwidth is at most 2000
-        unknowns).
+      linear_solver: "cholesky" (sparse supernodal Cholesky factorisation of the damped
+        system after a nested-dissection ordering of the variables, analysed on the host once
+        per call; exact), "pcg" (conjugate gradients with a block-Jacobi preconditioner,
+        matrix-free) or "auto" (cholesky while its fronts take at most 1e8 entries and the
+        factors' indices are concrete, pcg otherwise).
       max_iterations: the most LM iterations (accepted and rejected steps).
       step_tolerance: stop when `|step| <= step_tolerance (1 + |x|)`.
       cost_tolerance: stop when an accepted step decreases the cost by at most
@@ -954,16 +872,17 @@ def solve(
             )
         mask[name] = m
     concrete = all(_concrete(i) for f in factors for i in f.indices)
-    position, band = (
-        _ordering(layout, factors) if concrete and linear_solver != "pcg" else (None, 0)
-    )
-    if linear_solver == "cholesky" and position is None:
+    if linear_solver == "cholesky" and not concrete:
         raise ValueError(
-            "linear_solver='cholesky' orders the unknowns from the factors' indices, which must "
+            "linear_solver='cholesky' analyses the sparsity from the factors' indices, which must "
             "be concrete (NumPy arrays, or constants inside your jit), not traced"
         )
+    pattern = _pattern(layout, factors) if concrete and linear_solver != "pcg" else None
     if linear_solver == "auto":
-        linear_solver = "cholesky" if position is not None and band <= _BAND_LIMIT else "pcg"
+        fits = pattern is not None and pattern.shape.buffer <= _FRONT_LIMIT
+        linear_solver = "cholesky" if fits else "pcg"
+    if linear_solver != "cholesky":
+        pattern = None
     options = _Options(
         linear_solver=linear_solver,
         max_iterations=max_iterations,
@@ -973,8 +892,7 @@ def solve(
         initial_damping=initial_damping,
         linear_tolerance=linear_tolerance,
         max_linear_iterations=max_linear_iterations,
-        band=band if linear_solver == "cholesky" else 0,
+        pattern=None if pattern is None else pattern.shape,
     )
-    if linear_solver != "cholesky":
-        position = np.zeros((0,), np.int32)
-    return _solve(arrays, tuple(factors), mask, jnp.asarray(position), options)
+    index = None if pattern is None else pattern.index
+    return _solve(arrays, tuple(factors), mask, index, options)
