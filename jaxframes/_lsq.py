@@ -37,6 +37,7 @@ __all__ = [
     "Factor",
     "KINDS",
     "LINEAR_SOLVERS",
+    "METHODS",
     "Result",
     "between",
     "chain_odometry",
@@ -48,6 +49,7 @@ __all__ = [
 #: Variable kinds and their tangent dimension (None: the vector's own length).
 KINDS = {"se3": 6, "so3": 3, "euclidean": None}
 LINEAR_SOLVERS = ("auto", "cholesky", "pcg")
+METHODS = ("lm", "dogleg")
 # "auto" factorises while the fronts of the sparse Cholesky factorisation take at most this
 # many entries.
 _FRONT_LIMIT = 10**8
@@ -108,7 +110,7 @@ class Result:
     Attributes:
       values: the optimised variables, `{name: array}` as given.
       cost: final cost `1/2 sum_k rho(|r_k|^2_{Omega_k})`.
-      iterations: int32 Levenberg-Marquardt iterations (accepted and rejected steps).
+      iterations: int32 iterations (accepted and rejected steps).
       cost_history: (max_iterations,) the cost after each iteration, NaN after the stop.
       ok: whether the result is usable: a `CONVERGED_*` status.
       status: int32 `pose.Status` code.
@@ -609,11 +611,12 @@ def _solve_pcg(blocks, layout, g, damping, free, tolerance, max_iterations):
 
 
 # ----------------------------------------------------------------------------------------------
-# Levenberg-Marquardt
+# The nonlinear iteration: Levenberg-Marquardt or Powell's dogleg
 
 
 @dataclasses.dataclass(frozen=True)
 class _Options:
+    method: str
     linear_solver: str
     max_iterations: int
     step_tolerance: float
@@ -627,16 +630,20 @@ class _Options:
 
 @dataclasses.dataclass(frozen=True)
 class _State:
-    """The LM state between iterations.
+    """The state between iterations.
 
     Attributes:
       values, blocks, cost, g: the best variables, their linearisation, cost and gradient.
       trial: the candidate variables the next iteration evaluates.
       predicted: the decrease of the cost that the model predicts for the candidate.
       step_size: `|step|` from the best variables to the candidate.
-      damping: the Marquardt damping that produced the candidate.
-      growth: the factor of the damping's next increase (Nielsen's nu: 2 after an accepted
-        step, doubled by each rejected one).
+      damping: LM: the Marquardt damping that produced the candidate.
+      growth: LM: the factor of the damping's next increase (Nielsen's nu: 2 after an
+        accepted step, doubled by each rejected one).
+      radius: dogleg: the trust region's radius, in the norm `|D step|`, `D^2 = diag(J^T J)`.
+      scaled_step: dogleg: `|D step|` of the candidate's step.
+      newton: dogleg: the Gauss-Newton step from the best variables (kept while steps from
+        them are rejected, so that a rejection costs no factorisation).
       iteration, status, history, linear_iterations: as in `Result`.
     """
 
@@ -649,6 +656,9 @@ class _State:
     step_size: jax.Array
     damping: jax.Array
     growth: jax.Array
+    radius: jax.Array
+    scaled_step: jax.Array
+    newton: jax.Array
     iteration: jax.Array
     status: jax.Array
     history: jax.Array
@@ -684,16 +694,25 @@ def _where(condition: jax.Array, a, b):
     return jax.tree_util.tree_map(lambda x, y: jnp.where(condition, x, y), a, b)
 
 
-def _iterate(state: _State, factors, layout: _Layout, free, index, options: _Options) -> _State:
-    """One LM iteration: the candidate linearised (its cost, Jacobians and gradient in one
-    pass), accepted if its cost is lower (the first, the start, if finite), the damping
-    adapted by the gain ratio (Nielsen 1999), the next damped step solved, and the stopping
-    tests."""
-    blocks, cost, g = _linearise(factors, layout, state.trial, free)
+def _damped_step(blocks, layout, g, damping, free, index, options: _Options):
+    """`(x, solved, cg_iterations)`: `(J^T J + damping diag(J^T J)) x = -g`."""
+    if options.pattern is not None:
+        return _solve_cholesky(blocks, g, damping, free, index, options.pattern)
+    return _solve_pcg(
+        blocks,
+        layout,
+        g,
+        damping,
+        free,
+        options.linear_tolerance,
+        options.max_linear_iterations,
+    )
+
+
+def _lm_step(state: _State, accept, gain, blocks, g, layout, free, index, options):
+    """Levenberg-Marquardt: the damping adapted by the gain ratio (Nielsen 1999), then the
+    damped step from the best variables."""
     first = state.iteration == 0
-    decrease = state.cost - cost
-    accept = jnp.isfinite(cost) & (first | (decrease > 0))
-    gain = decrease / jnp.where(state.predicted > 0, state.predicted, 1.0)
     damping = jnp.where(
         first,
         state.damping,
@@ -704,22 +723,82 @@ def _iterate(state: _State, factors, layout: _Layout, free, index, options: _Opt
         ),
     )
     growth = jnp.where(accept, 2.0, 2 * state.growth).astype(state.growth.dtype)
+    x, solved, k = _damped_step(blocks, layout, g, damping, free, index, options)
+    stuck = damping > 1 / jnp.finfo(g.dtype).eps
+    return x, solved, k, {"damping": damping, "growth": growth}, stuck
+
+
+def _dogleg_step(state: _State, accept, gain, blocks, g, layout, free, index, options):
+    """Powell's dogleg in the norm `|D x|`, `D^2 = diag(J^T J)` (Nocedal and Wright 2006,
+    alg. 4.1 and sec. 4.1; the scaling as in Ceres' Jacobi scaling): the radius shrinks to a
+    quarter of the step after a poor gain (below 1/4) and grows to twice it after a good one
+    (above 3/4); the first radius is infinite (the Gauss-Newton step). The Gauss-Newton step
+    is solved only after an accepted step."""
+    first = state.iteration == 0
+    radius = jnp.where(
+        first,
+        jnp.inf,
+        jnp.where(
+            gain < 0.25,
+            0.25 * state.scaled_step,
+            jnp.where(gain > 0.75, jnp.maximum(state.radius, 2 * state.scaled_step), state.radius),
+        ),
+    )
+    # Regularised by a Marquardt damping of sqrt(eps) so that a problem without a prior
+    # (a singular J^T J along its gauge freedom) still factorises.
+    regularise = jnp.asarray(jnp.finfo(g.dtype).eps ** 0.5, g.dtype)
+    newton, solved, k = jax.lax.cond(
+        accept,
+        lambda: _damped_step(blocks, layout, g, regularise, free, index, options),
+        lambda: (state.newton, jnp.array(True), jnp.int32(0)),
+    )
+    d2 = _scaling(_diagonal(blocks, g.shape[0], g.dtype), jnp.asarray(1, g.dtype)) + (1 - free)
+    q = g / d2  # D^-2 g
+    gq = jnp.dot(g, q)  # |D^-1 g|^2
+    curvature = sum(jnp.sum(jnp.einsum("mrd,md->mr", b.J, q[b.columns]) ** 2) for b in blocks)
+    t = gq / jnp.where(curvature > 0, curvature, 1.0)
+    cauchy = -t * q  # the model's minimum along the scaled steepest descent
+    cauchy_norm = t * jnp.sqrt(gq)
+    newton_norm = jnp.sqrt(jnp.dot(d2 * newton, newton))
+    # Between the two: |D (cauchy + tau (newton - cauchy))| = radius.
+    v = newton - cauchy
+    uv, vv = jnp.dot(d2 * cauchy, v), jnp.dot(d2 * v, v)
+    room = jnp.maximum(jnp.where(jnp.isfinite(radius), radius, 0.0) ** 2 - cauchy_norm**2, 0.0)
+    tau = (-uv + jnp.sqrt(uv**2 + vv * room)) / jnp.where(vv > 0, vv, 1.0)
+    along = -(radius / jnp.where(gq > 0, jnp.sqrt(gq), 1.0)) * q
+    x = jnp.where(
+        newton_norm <= radius,
+        newton,
+        jnp.where(cauchy_norm >= radius, along, cauchy + tau * v),
+    )
+    scaled_step = jnp.sqrt(jnp.dot(d2 * x, x))
+    memory = {"radius": radius, "scaled_step": scaled_step, "newton": newton}
+    return x, solved, k, memory, jnp.array(False)
+
+
+def _diagonal(blocks: Sequence[_Block], size: int, dtype) -> jax.Array:
+    """The diagonal of `J^T J`."""
+    out = jnp.zeros((size,), dtype)
+    for b in blocks:
+        out = out.at[b.columns].add(jnp.sum(b.J * b.J, axis=1))
+    return out
+
+
+def _iterate(state: _State, factors, layout: _Layout, free, index, options: _Options) -> _State:
+    """One iteration: the candidate linearised (its cost, Jacobians and gradient in one pass),
+    accepted if its cost is lower (the first, the start, if finite), the next step (LM's or
+    the dogleg's) from the best variables, and the stopping tests."""
+    blocks, cost, g = _linearise(factors, layout, state.trial, free)
+    first = state.iteration == 0
+    decrease = state.cost - cost
+    accept = jnp.isfinite(cost) & (first | (decrease > 0))
+    gain = decrease / jnp.where(state.predicted > 0, state.predicted, 1.0)
     values = _where(accept, state.trial, state.values)
     blocks = _where(accept, blocks, state.blocks)
     best_cost = jnp.where(accept, cost, state.cost)
     g = jnp.where(accept, g, state.g)
-    if options.pattern is not None:
-        x, solved, k = _solve_cholesky(blocks, g, damping, free, index, options.pattern)
-    else:
-        x, solved, k = _solve_pcg(
-            blocks,
-            layout,
-            g,
-            damping,
-            free,
-            options.linear_tolerance,
-            options.max_linear_iterations,
-        )
+    step = _lm_step if options.method == "lm" else _dogleg_step
+    x, solved, k, memory, stuck = step(state, accept, gain, blocks, g, layout, free, index, options)
     iteration = state.iteration + 1
     step_size = jnp.sqrt(jnp.dot(x, x))
     scale = jnp.sqrt(sum(jnp.sum(v * v) for v in values.values()))
@@ -730,15 +809,15 @@ def _iterate(state: _State, factors, layout: _Layout, free, index, options: _Opt
     small_step = (~first & (state.step_size <= step_tolerance)) | (
         solved & (step_size <= step_tolerance)
     )
-    stuck = (damping > 1 / jnp.finfo(g.dtype).eps) | ~solved
     status = _status(
         invalid=~jnp.isfinite(best_cost),
         small_gradient=small_gradient,
         small_decrease=small_decrease,
-        small_step=small_step | stuck,
+        small_step=small_step | stuck | ~solved,
         at_limit=iteration >= options.max_iterations,
     )
-    return _State(
+    return dataclasses.replace(
+        state,
         values=values,
         blocks=blocks,
         cost=best_cost,
@@ -746,12 +825,11 @@ def _iterate(state: _State, factors, layout: _Layout, free, index, options: _Opt
         trial=_move(layout, values, x),
         predicted=_model_decrease(blocks, g, x),
         step_size=step_size,
-        damping=damping,
-        growth=growth,
         iteration=iteration,
         status=status,
         history=state.history.at[state.iteration].set(best_cost),
         linear_iterations=state.linear_iterations + k,
+        **memory,
     )
 
 
@@ -779,6 +857,9 @@ def _solve(values, factors, fixed, index, options: _Options) -> Result:
         step_size=jnp.asarray(jnp.inf, dtype),
         damping=jnp.asarray(options.initial_damping, dtype),
         growth=jnp.asarray(2, dtype),
+        radius=jnp.asarray(jnp.inf, dtype),
+        scaled_step=zero,
+        newton=jnp.zeros_like(g),
         iteration=jnp.int32(0),
         status=jnp.int32(_RUNNING),
         history=jnp.full((options.max_iterations,), jnp.nan, dtype),
@@ -806,6 +887,7 @@ def solve(
     factors: Sequence[Factor],
     *,
     fixed: Mapping[str, ArrayLike] | None = None,
+    method: str = "lm",
     linear_solver: str = "auto",
     max_iterations: int = 100,
     step_tolerance: float = 1e-10,
@@ -815,19 +897,24 @@ def solve(
     linear_tolerance: float = 1e-10,
     max_linear_iterations: int = 1000,
 ) -> Result:
-    """Minimises `1/2 sum_k rho(|r_k|^2_{Omega_k})` over the variables by Levenberg-Marquardt.
+    """Minimises `1/2 sum_k rho(|r_k|^2_{Omega_k})` over the variables (Levenberg-Marquardt or
+    Powell's dogleg).
 
     Args:
       values: `{name: array}` initial variables: (n, 4, 4) rigid frames (SE(3), moved by
         `T @ exp(d)`), (n, 3, 3) rotations (SO(3), `R @ exp(d)`) or (n, d) vectors.
       factors: factor groups (`factor`, `between`, `prior`) reading these variables.
       fixed: `{name: (n,) bool}` variables held constant (default none).
+      method: "lm" (Levenberg-Marquardt: Marquardt's damping `damping diag(J^T J)`, adapted
+        by the gain ratio; every iteration solves a damped system) or "dogleg" (Powell's
+        dogleg trust region in the norm `|diag(J^T J)^(1/2) step|`, starting from the
+        Gauss-Newton step; a rejected step costs no new factorisation).
       linear_solver: "cholesky" (sparse supernodal Cholesky factorisation of the damped
         system after a nested-dissection ordering of the variables, analysed on the host once
         per call; exact), "pcg" (conjugate gradients with a block-Jacobi preconditioner,
         matrix-free) or "auto" (cholesky while its fronts take at most 1e8 entries and the
         factors' indices are concrete, pcg otherwise).
-      max_iterations: the most LM iterations (accepted and rejected steps).
+      max_iterations: the most iterations (accepted and rejected steps).
       step_tolerance: stop when `|step| <= step_tolerance (1 + |x|)`.
       cost_tolerance: stop when an accepted step decreases the cost by at most
         `cost_tolerance * cost`.
@@ -844,6 +931,8 @@ def solve(
       ValueError: for a factor reading an unknown variable group or rows out of range, bad
         shapes, or an unknown linear solver.
     """
+    if method not in METHODS:
+        raise ValueError(f"method must be one of {METHODS}, got {method!r}")
     if linear_solver not in LINEAR_SOLVERS:
         raise ValueError(f"linear_solver must be one of {LINEAR_SOLVERS}, got {linear_solver!r}")
     if not factors:
@@ -884,6 +973,7 @@ def solve(
     if linear_solver != "cholesky":
         pattern = None
     options = _Options(
+        method=method,
         linear_solver=linear_solver,
         max_iterations=max_iterations,
         step_tolerance=step_tolerance,

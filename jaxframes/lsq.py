@@ -1,8 +1,9 @@
 """Sparse nonlinear least squares on SE(3), SO(3) and Euclidean variables: pose graphs and
-user-written factors, solved by Levenberg-Marquardt (see `solve`)."""
+user-written factors, solved by Levenberg-Marquardt or Powell's dogleg (see `solve`)."""
 
 from ._lsq import KINDS as KINDS
 from ._lsq import LINEAR_SOLVERS as LINEAR_SOLVERS
+from ._lsq import METHODS as METHODS
 from ._lsq import Factor as Factor
 from ._lsq import Result as Result
 from ._lsq import between as between
@@ -15,6 +16,7 @@ __all__ = [
     "Factor",
     "KINDS",
     "LINEAR_SOLVERS",
+    "METHODS",
     "Result",
     "between",
     "chain_odometry",

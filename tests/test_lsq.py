@@ -159,6 +159,8 @@ def test_solve_rejects_bad_input():
         lsq.solve({"poses": T}, [f], fixed={"poses": np.zeros(4)})
     with pytest.raises(ValueError, match="linear_solver must be one of"):
         lsq.solve({"poses": T}, [f], linear_solver="qr")
+    with pytest.raises(ValueError, match="method must be one of"):
+        lsq.solve({"poses": T}, [f], method="gauss-newton")
     with pytest.raises(ValueError, match="factors must not be empty"):
         lsq.solve({"poses": T}, [])
 
@@ -177,8 +179,8 @@ def test_chain_odometry():
 # Solving
 
 
-@pytest.mark.parametrize("solver", SOLVERS)
-def test_noise_free_graph_is_solved_exactly(solver):
+@pytest.mark.parametrize("method, solver", [("lm", "cholesky"), ("lm", "pcg"), ("dogleg", "pcg")])
+def test_noise_free_graph_is_solved_exactly(method, solver):
     """Consistent measurements: the optimum is the truth (pose 0 fixed), cost 0."""
     rng = np.random.default_rng(3)
     T, edges, Z, info = _graph(rng, noise=0.0)
@@ -190,6 +192,7 @@ def test_noise_free_graph_is_solved_exactly(solver):
         {"poses": start},
         [lsq.between("poses", edges[:, 0], edges[:, 1], Z, info)],
         fixed={"poses": fixed},
+        method=method,
         linear_solver=solver,
     )
     assert bool(result.ok), int(result.status)
@@ -374,10 +377,14 @@ def _gtsam_problem(gtsam, name):
 
 
 @pytest.mark.parametrize(
-    "name, solver",
-    [("pose3example.txt", "cholesky"), ("pose3example-grid.txt", "pcg")],
+    "name, method, solver",
+    [
+        ("pose3example.txt", "lm", "cholesky"),
+        ("pose3example-grid.txt", "lm", "pcg"),
+        ("pose3example-grid.txt", "dogleg", "cholesky"),
+    ],
 )
-def test_pose_graph_optimum_equals_gtsam(name, solver):
+def test_pose_graph_optimum_equals_gtsam(name, method, solver):
     """GTSAM's data files: the poses jaxframes returns, evaluated by GTSAM's own `graph.error`,
     within 1e-9 relative of GTSAM's Levenberg-Marquardt optimum, and our cost equals it."""
     gtsam = pytest.importorskip("gtsam")
@@ -387,7 +394,7 @@ def test_pose_graph_optimum_equals_gtsam(name, solver):
     params.setAbsoluteErrorTol(1e-14)
     params.setMaxIterations(500)
     best = graph.error(gtsam.LevenbergMarquardtOptimizer(graph, initial, params).optimize())
-    result = lsq.solve({"poses": T0}, factors, linear_solver=solver)
+    result = lsq.solve({"poses": T0}, factors, method=method, linear_solver=solver)
     assert bool(result.ok), int(result.status)
     ours = gtsam.Values()
     for k, T in zip(keys, np.asarray(result.values["poses"]), strict=True):
