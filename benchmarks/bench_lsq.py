@@ -8,10 +8,12 @@ GTSAM reads the file with its own loader (`gtsam.readG2o(path, is3D=True)`), jax
 `io.read_g2o` / `io.read_toro3d`; the initial poses chain the odometry edges i -> i + 1 when the
 file has no vertices, and a prior holds the first pose (information 1e4 I). GTSAM runs its
 Levenberg-Marquardt, Dogleg and Gauss-Newton optimisers the way its users do
-(`Optimizer(graph, initial, params).optimize()`, tolerances 1e-12 relative); jaxframes runs
-`lsq.solve` (its own jit), float64, timed warm after a first call (compile reported
-separately). Both final costs are GTSAM's `graph.error` of the returned poses. One process,
-best of `--repeats`.
+(`Optimizer(graph, initial, params).optimize()`); jaxframes runs `lsq.solve` with each
+`--methods` (its own jit), float64, timed warm after a first call (compile reported
+separately). Both stop when a step decreases the cost by at most `--tolerance` relative
+(GTSAM's `relativeErrorTol`, our `cost_tolerance`). Both final costs are GTSAM's `graph.error`
+of the returned poses; "gap" is the relative excess over the lowest of them. One process, best
+of `--repeats`.
 """
 
 from __future__ import annotations
@@ -75,7 +77,7 @@ def _gtsam_error(graph, keys, T) -> float:
     return graph.error(values)
 
 
-def _run_gtsam(kind: str, graph, initial):
+def _run_gtsam(kind: str, graph, initial, tolerance: float):
     if kind == "LM":
         params = gtsam.LevenbergMarquardtParams()
         make = gtsam.LevenbergMarquardtOptimizer
@@ -85,8 +87,8 @@ def _run_gtsam(kind: str, graph, initial):
     else:
         params = gtsam.GaussNewtonParams()
         make = gtsam.GaussNewtonOptimizer
-    params.setRelativeErrorTol(1e-12)
-    params.setAbsoluteErrorTol(1e-12)
+    params.setRelativeErrorTol(tolerance)
+    params.setAbsoluteErrorTol(0.0)
     params.setMaxIterations(200)
     start = time.perf_counter()
     optimizer = make(graph, initial, params)
@@ -94,7 +96,9 @@ def _run_gtsam(kind: str, graph, initial):
     return time.perf_counter() - start, graph.error(result), optimizer.iterations()
 
 
-def bench(name: str, repeats: int, solvers: list[str]) -> list[dict]:
+def bench(
+    name: str, repeats: int, methods: list[str], solvers: list[str], tolerance: float
+) -> list[dict]:
     graph, initial, keys, T0, factors = _problem(name)
     rows = []
     print(
@@ -102,11 +106,18 @@ def bench(name: str, repeats: int, solvers: list[str]) -> list[dict]:
         f"{graph.error(initial):.6g}",
         flush=True,
     )
-    for solver in solvers:
+    for method, solver in [(m, s) for m in methods for s in solvers]:
 
         def run():
             return jax.block_until_ready(
-                lsq.solve({"poses": T0}, factors, linear_solver=solver, max_iterations=200)
+                lsq.solve(
+                    {"poses": T0},
+                    factors,
+                    method=method,
+                    linear_solver=solver,
+                    max_iterations=200,
+                    cost_tolerance=tolerance,
+                )
             )
 
         start = time.perf_counter()
@@ -120,7 +131,7 @@ def bench(name: str, repeats: int, solvers: list[str]) -> list[dict]:
         rows.append(
             {
                 "file": name,
-                "who": f"jaxframes lsq ({solver})",
+                "who": f"jaxframes lsq {method} ({solver})",
                 "s": min(times),
                 "first_call_s": first,
                 "error": _gtsam_error(graph, keys, result.values["poses"]),
@@ -133,7 +144,7 @@ def bench(name: str, repeats: int, solvers: list[str]) -> list[dict]:
     for kind in ("LM", "Dogleg", "GN"):
         best = None
         for _ in range(repeats):
-            t, error, iterations = _run_gtsam(kind, graph, initial)
+            t, error, iterations = _run_gtsam(kind, graph, initial, tolerance)
             best = t if best is None else min(best, t)
         rows.append(
             {
@@ -152,7 +163,9 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--files", nargs="*", default=["sphere2500.txt"])
     parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--methods", nargs="*", default=["lm", "dogleg"])
     parser.add_argument("--solvers", nargs="*", default=["cholesky"])
+    parser.add_argument("--tolerance", type=float, default=1e-10)
     parser.add_argument("--out", type=Path, default=Path("benchmarks/results"))
     args = parser.parse_args()
     print(
@@ -165,16 +178,18 @@ def main() -> None:
     )
     rows = []
     for name in args.files:
-        rows += bench(name, args.repeats, args.solvers)
+        rows += bench(name, args.repeats, args.methods, args.solvers, args.tolerance)
     print(
-        "\n| file | optimiser | s (warm) | first call s | GTSAM error of the result | "
-        "iterations |\n| --- | --- | ---: | ---: | ---: | ---: |"
+        f"\ntolerance {args.tolerance:g}\n| file | optimiser | s (warm) | first call s | "
+        "GTSAM error of the result | gap | iterations |\n| --- | --- | ---: | ---: | ---: | ---: "
+        "| ---: |"
     )
     for r in rows:
         first = f"{r['first_call_s']:.2f}" if "first_call_s" in r else "-"
+        best = min(x["error"] for x in rows if x["file"] == r["file"])
         print(
             f"| {r['file']} | {r['who']} | {r['s']:.3f} | {first} | {r['error']:.10g} | "
-            f"{r['iterations']} |"
+            f"{r['error'] / best - 1:.1e} | {r['iterations']} |"
         )
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / "lsq.json").write_text(json.dumps(rows, indent=1))

@@ -31,7 +31,25 @@ def pytest_configure(config):
     )
 
 
+# The slowest files (worker-seconds, `pytest --durations=0`), scheduled first: with
+# `--dist loadfile` a slow file collected last would run alone at the end.
+SLOW_FIRST = (
+    "test_pose.py",
+    "test_se3.py",
+    "test_lsq.py",
+    "test_xla_cpu.py",
+    "test_so3.py",
+    "test_trajectory.py",
+    "test_frames.py",
+)
+
+
 def pytest_collection_modifyitems(config, items):
+    def rank(item):
+        name = item.path.name
+        return SLOW_FIRST.index(name) if name in SLOW_FIRST else len(SLOW_FIRST)
+
+    items.sort(key=rank)  # stable: the order within a file is kept
     if X64:
         return
     for item in items:

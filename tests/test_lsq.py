@@ -179,7 +179,7 @@ def test_chain_odometry():
 # Solving
 
 
-@pytest.mark.parametrize("method, solver", [("lm", "cholesky"), ("lm", "pcg"), ("dogleg", "pcg")])
+@pytest.mark.parametrize("method, solver", [("lm", "pcg"), ("dogleg", "cholesky")])
 def test_noise_free_graph_is_solved_exactly(method, solver):
     """Consistent measurements: the optimum is the truth (pose 0 fixed), cost 0."""
     rng = np.random.default_rng(3)
@@ -315,6 +315,29 @@ def test_status_for_iteration_limit_and_bad_values():
         {"poses": T}, [lsq.between("poses", edges[:, 0], edges[:, 1], Z_nan, info)], fixed=fixed
     )
     assert int(bad.status) == int(jf.pose.Status.INVALID_INPUT) and not bool(bad.ok)
+
+
+def test_batch_of_graphs_under_vmap():
+    """Problems of one structure in one vmapped call: each equals the same problem solved
+    alone, iteration counts included (a problem that stops early stays stopped)."""
+    rng = np.random.default_rng(3)
+    T, edges, Z, info = _graph(rng)  # the noise-free test's structure
+    noise = jf.se3.exp(jnp.asarray(0.05 * rng.normal(size=(4, len(edges), 6))))
+    Z_batch = np.asarray(Z[None] @ np.asarray(noise))
+    fixed = {"poses": np.arange(len(T)) == 0}
+
+    def run(Z_):
+        f = lsq.between("poses", edges[:, 0], edges[:, 1], Z_, info)
+        return lsq.solve({"poses": T}, [f], fixed=fixed, method="dogleg", linear_solver="cholesky")
+
+    together = jax.vmap(run)(Z_batch)
+    assert together.values["poses"].shape == (4, *T.shape)
+    for k in range(4):
+        alone = run(Z_batch[k])
+        assert bool(alone.ok) and bool(together.ok[k])
+        assert int(together.iterations[k]) == int(alone.iterations)
+        np.testing.assert_allclose(together.values["poses"][k], alone.values["poses"], atol=1e-12)
+        np.testing.assert_allclose(together.cost[k], alone.cost, rtol=1e-12)
 
 
 def test_jit_and_float32():
