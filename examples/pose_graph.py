@@ -8,8 +8,8 @@ and loop closures between poses one turn apart. Then it
   1. reads the file with `jf.io.read_g2o` / `jf.io.read_toro3d` (or builds the graph),
   2. starts from the file's vertices, or from the chained odometry when there are none
      (`jf.lsq.chain_odometry`), holding the first pose fixed,
-  3. optimises with `jf.lsq.solve` (Levenberg-Marquardt, between factors `log(Z^-1 T_i^-1 T_j)`
-     weighted by the information matrices),
+  3. optimises with `jf.lsq.solve` (Powell's dogleg, `--method lm` for Levenberg-Marquardt;
+     between factors `log(Z^-1 T_i^-1 T_j)` weighted by the information matrices),
   4. prints the cost before and after, the iterations and the status, and checks that the
      optimum is a stationary point (its largest gradient entry below 1e-6 (1 + cost)),
   5. writes a plot of the positions before and after (`--plot`, needs matplotlib).
@@ -75,6 +75,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--generate", action="store_true", help="a generated helix graph")
     parser.add_argument("--poses", type=int, default=200, help="poses of the generated graph")
     parser.add_argument("--max-iterations", type=int, default=200)
+    parser.add_argument("--method", choices=jf.lsq.METHODS, default="dogleg")
     parser.add_argument("--plot", help="write a plot of the positions to this file")
     args = parser.parse_args(argv)
 
@@ -99,7 +100,11 @@ def main(argv: list[str] | None = None) -> int:
     ]
     print(f"{name}: {n} poses, {m} edges")
     result = jf.lsq.solve(
-        {"poses": start}, factors, fixed={"poses": fixed}, max_iterations=args.max_iterations
+        {"poses": start},
+        factors,
+        fixed={"poses": fixed},
+        method=args.method,
+        max_iterations=args.max_iterations,
     )
     status = jf.pose.Status(int(result.status)).name
     initial = float(result.cost_history[0])  # the first iteration evaluates the start

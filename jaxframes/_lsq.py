@@ -81,7 +81,7 @@ class Factor:
 
     residual: Callable[..., jax.Array]
     variables: tuple[str, ...]
-    indices: tuple[jax.Array, ...]
+    indices: tuple[jax.Array | np.ndarray, ...]
     data: Any
     sqrt_information: jax.Array | None
     loss: str
@@ -170,7 +170,8 @@ def factor(
         )
     if loss not in LOSSES:
         raise ValueError(f"loss must be one of {LOSSES}, got {loss!r}")
-    rows = tuple(jnp.asarray(i) for i in indices)
+    # Concrete indices stay NumPy (so that `solve` can analyse them inside a user's jit).
+    rows = tuple(jnp.asarray(i) if _is_tracer(i) else np.asarray(i) for i in indices)
     for name, i in zip(variables, rows, strict=True):
         if i.ndim != 1 or not jnp.issubdtype(i.dtype, jnp.integer):
             raise ValueError(
@@ -208,7 +209,7 @@ def factor(
     return Factor(
         residual=residual,
         variables=variables,
-        indices=tuple(i.astype(jnp.int32) for i in rows),
+        indices=tuple(i.astype(np.int32) for i in rows),
         data=data,
         sqrt_information=sqrt_information,
         loss=loss,
@@ -439,7 +440,7 @@ class _Block:
     J: jax.Array
     r: jax.Array
     columns: jax.Array
-    rows: tuple[jax.Array, ...]
+    rows: tuple[jax.Array | np.ndarray, ...]
     names: tuple[str, ...]
 
 
@@ -626,6 +627,7 @@ class _Options:
     linear_tolerance: float
     max_linear_iterations: int
     pattern: _sparse.Shape | None
+    adjoint: _sparse.Shape | None
 
 
 @dataclasses.dataclass(frozen=True)
@@ -836,12 +838,7 @@ def _iterate(state: _State, factors, layout: _Layout, free, index, options: _Opt
 @functools.partial(jax.jit, static_argnames=("options",))
 def _solve(values, factors, fixed, index, options: _Options) -> Result:
     layout = _layout(values)
-    free = jnp.concatenate(
-        [
-            jnp.repeat(~fixed[n], d).astype(values[n].dtype)
-            for n, d in zip(layout.names, layout.dims, strict=True)
-        ]
-    )
+    free = _free(layout, fixed, values)
     dtype = free.dtype
     # Shapes of the linearisation, for the loop state (the first iteration evaluates the start).
     shapes = jax.eval_shape(lambda v: _linearise(factors, layout, v, free), values)
@@ -879,6 +876,102 @@ def _solve(values, factors, fixed, index, options: _Options) -> Result:
         status=state.status,
         gradient_norm=jnp.max(jnp.abs(state.g)),
         linear_iterations=state.linear_iterations,
+    )
+
+
+# ----------------------------------------------------------------------------------------------
+# Gradients of the optimum
+
+
+def _group_cost(f: Factor, values) -> jax.Array:
+    """`sum_k rho(|U_k r_k|^2) / 2` of one factor group, from its residual function."""
+    args = [values[n][i] for n, i in zip(f.variables, f.indices, strict=True)]
+    r = jax.vmap(f.residual)(*args, f.data)
+    if f.sqrt_information is not None:
+        r = jnp.einsum("mij,mj->mi", f.sqrt_information, r)
+    return 0.5 * jnp.sum(_robust(jnp.sum(r * r, axis=-1), f.loss, f.loss_scale)[0])
+
+
+def _hessian_blocks(f: Factor, layout: _Layout, values, free) -> jax.Array:
+    """(m, D, D) the exact Hessian of each factor's cost `rho(|U r|^2) / 2` in the tangent
+    spaces of its variables, rows and columns of fixed variables zeroed."""
+    args = [values[n][i] for n, i in zip(f.variables, f.indices, strict=True)]
+    kinds = [layout.kinds[layout.names.index(n)] for n in f.variables]
+    dims = [layout.dims[layout.names.index(n)] for n in f.variables]
+    cuts = np.cumsum(dims)[:-1].tolist()
+    U = f.sqrt_information
+
+    def one(xs, data, U_k):
+        def cost(delta):
+            moved = [
+                _retract(kind, x, d)
+                for kind, x, d in zip(kinds, xs, jnp.split(delta, cuts), strict=True)
+            ]
+            r = f.residual(*moved, data)
+            r = r if U_k is None else U_k @ r
+            return 0.5 * _robust(jnp.sum(r * r), f.loss, f.loss_scale)[0]
+
+        # Forward over forward: compiles faster than jax.hessian's forward over reverse.
+        return jax.jacfwd(jax.jacfwd(cost))(jnp.zeros((sum(dims),), xs[0].dtype))
+
+    H = jax.vmap(one)(args, f.data, U)
+    mask = free[_columns(f, layout)]
+    return H * mask[:, :, None] * mask[:, None, :]
+
+
+def _implicit_value(optimum, factors, fixed, index, options: _Options):
+    """The optimum, as a function of the factors by implicit differentiation: at a minimum the
+    tangent gradient `g(x, theta)` vanishes, so `dx = -H^-1 (dg/dtheta) dtheta` with H the
+    exact Hessian in the tangent spaces (its blocks by autodiff, factorised by the sparse
+    Cholesky), and a cotangent `b` of the optimum gives `-d(lambda . g)/dtheta`, `H lambda = b`
+    (the adjoint method; the start does not move a minimum)."""
+    return optimum
+
+
+def _implicit_fwd(optimum, factors, fixed, index, options):
+    return optimum, (optimum, factors, fixed, index)
+
+
+def _implicit_bwd(options: _Options, saved, cotangent):
+    optimum, factors, fixed, index = saved
+    if options.adjoint is None:
+        raise ValueError(
+            "gradients of lsq.solve factorise the Hessian with the sparse Cholesky, whose "
+            "pattern comes from the factors' indices: they must be concrete, not traced"
+        )
+    layout = _layout(optimum)
+    free = _free(layout, fixed, optimum)
+    zero = jnp.zeros((layout.size,), free.dtype)
+    _, pull = jax.vjp(lambda d: _move(layout, optimum, d), zero)
+    (b,) = pull(cotangent)
+    blocks = [_hessian_blocks(f, layout, optimum, free) for f in factors]
+    shape = options.adjoint
+    buffer = _sparse.assemble(shape, index, blocks)
+    buffer = buffer.at[index["diagonal"]].add(1 - free, mode="promise_in_bounds")
+    lam = _sparse.solve(shape, index, _sparse.factorise(shape, index, buffer), b * free)
+
+    def pairing(fs):
+        # lambda . g = the cost's derivative along lambda: one forward-mode pass of the cost.
+        def along(t):
+            moved = _move(layout, optimum, t * lam)
+            return sum(_group_cost(f, moved) for f in fs)
+
+        return -jax.jvp(along, (jnp.zeros((), lam.dtype),), (jnp.ones((), lam.dtype),))[1]
+
+    return None, jax.grad(pairing, allow_int=True)(factors), None, None
+
+
+_implicit = jax.custom_vjp(_implicit_value, nondiff_argnums=(4,))
+_implicit.defvjp(_implicit_fwd, _implicit_bwd)
+
+
+def _free(layout: _Layout, fixed, values) -> jax.Array:
+    """(size,) one for each free unknown, zero for the fixed ones."""
+    return jnp.concatenate(
+        [
+            jnp.repeat(~fixed[n], d).astype(values[n].dtype)
+            for n, d in zip(layout.names, layout.dims, strict=True)
+        ]
     )
 
 
@@ -925,7 +1018,11 @@ def solve(
       max_linear_iterations: the most conjugate-gradient iterations per step.
 
     Returns:
-      A `Result` (status codes of `pose.Status`).
+      A `Result` (status codes of `pose.Status`). `jax.grad` through `Result.values` is
+      implicit differentiation at the optimum (the exact Hessian in the tangent spaces,
+      factorised by the sparse Cholesky; the factors' indices must be concrete): gradients
+      with respect to the factors' measurements, data, information matrices and loss scales,
+      zero with respect to the start. They assume the solve converged to a minimum (`ok`).
 
     Raises:
       ValueError: for a factor reading an unknown variable group or rows out of range, bad
@@ -946,7 +1043,7 @@ def solve(
                     f"a factor reads {name!r}, which is not among values {sorted(arrays)}"
                 )
             n = arrays[name].shape[0]
-            if _concrete(i) and i.size and (int(jnp.min(i)) < 0 or int(jnp.max(i)) >= n):
+            if _concrete(i) and i.size and (int(np.min(i)) < 0 or int(np.max(i)) >= n):
                 raise ValueError(f"a factor reads rows of {name!r} outside [0, {n})")
     mask = {}
     for name, v in arrays.items():
@@ -966,12 +1063,11 @@ def solve(
             "linear_solver='cholesky' analyses the sparsity from the factors' indices, which must "
             "be concrete (NumPy arrays, or constants inside your jit), not traced"
         )
-    pattern = _pattern(layout, factors) if concrete and linear_solver != "pcg" else None
+    # The pattern serves the cholesky solver and the gradients (which factorise the Hessian).
+    pattern = _pattern(layout, factors) if concrete else None
     if linear_solver == "auto":
         fits = pattern is not None and pattern.shape.buffer <= _FRONT_LIMIT
         linear_solver = "cholesky" if fits else "pcg"
-    if linear_solver != "cholesky":
-        pattern = None
     options = _Options(
         method=method,
         linear_solver=linear_solver,
@@ -982,7 +1078,14 @@ def solve(
         initial_damping=initial_damping,
         linear_tolerance=linear_tolerance,
         max_linear_iterations=max_linear_iterations,
-        pattern=None if pattern is None else pattern.shape,
+        pattern=pattern.shape if pattern is not None and linear_solver == "cholesky" else None,
+        adjoint=None if pattern is None else pattern.shape,
     )
     index = None if pattern is None else pattern.index
-    return _solve(arrays, tuple(factors), mask, index, options)
+    factors = tuple(factors)
+    result = _solve(
+        jax.lax.stop_gradient(arrays), jax.lax.stop_gradient(factors), mask, index, options
+    )
+    return dataclasses.replace(
+        result, values=_implicit(result.values, factors, mask, index, options)
+    )

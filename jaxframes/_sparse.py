@@ -48,7 +48,10 @@ class Shape:
 
     Attributes:
       size: the number of unknowns (the summed widths).
-      buffer: the length of the flat front buffer.
+      buffer: the length of the flat front buffer (a sink of `window` entries follows it).
+      window: the greatest common divisor of the variables' widths: the entries of a variable's
+        columns are contiguous in every front, so the Schur complements are added in windows
+        of this many entries (XLA CPU's scatter costs per index, not per entry).
       levels: per level of the supernodal elimination tree, from the leaves up,
         `(fronts, eliminated, remaining, offset)`: the number of fronts, their padded numbers
         of eliminated and updated unknowns, and where the level starts in the buffer.
@@ -56,6 +59,7 @@ class Shape:
 
     size: int
     buffer: int
+    window: int
     levels: tuple[tuple[int, int, int, int], ...]
 
 
@@ -69,9 +73,10 @@ class Pattern:
         "position" (size,): the place of each unknown in the elimination order;
         "diagonal" (size,): the buffer entry of each unknown's diagonal;
         "padding" (p,): the buffer entries of the padded diagonals;
-        "entries": per group, (m, D, D) the buffer entry of each entry of its (D x D) blocks;
+        "entries": per group, (m, D, D / w) the buffer entry of each window of `w` entries of
+        its (D x D) blocks, w = `Shape.window`;
         "levels": per level, "eliminated" (fronts, k) and "remaining" (fronts, r) the places of
-        each front's unknowns (`size` for padding), "update" (fronts, r, r) the buffer entry in
+        each front's unknowns (`size` for padding), "update" (fronts, r, r / w) the buffer entry in
         the parent's front of each entry of the Schur complement (`buffer` for padding).
       order: the variables in elimination order.
       factor_entries: the number of entries of the supernodal factor (unpadded, both
@@ -137,7 +142,8 @@ def analyse(
             batches.append((len(members), k, r, offset))
             members_of.append((batch_of, members))
             offset += len(members) * (k + r) ** 2
-    shape = Shape(size=int(var_width.sum()), buffer=offset, levels=tuple(batches))
+    window = int(np.gcd.reduce(var_width)) if n else 1
+    shape = Shape(size=int(var_width.sum()), buffer=offset, window=window, levels=tuple(batches))
     batch = np.empty(count, np.int64)
     for j, members in members_of:
         batch[members] = j
@@ -185,7 +191,7 @@ def analyse(
             for b in range(g.shape[1]):
                 o = snode[np.minimum(g_rank[:, a], g_rank[:, b])]
                 la = local(o, g_rank[:, a])[:, None] + np.arange(w[a])
-                lb = local(o, g_rank[:, b])[:, None] + np.arange(w[b])
+                lb = local(o, g_rank[:, b])[:, None] + np.arange(0, w[b], window)
                 o_base, o_side = base[o][:, None, None], side[o][:, None, None]
                 row.append(o_base + la[:, :, None] * o_side + lb[:, None, :])
             blocks.append(np.concatenate(row, axis=2))
@@ -199,7 +205,7 @@ def analyse(
     for (fronts, k, r, _), (_, members) in zip(batches, members_of, strict=True):
         elim = np.stack([unknowns(np.arange(*_span(supernodes[s])), k) for s in members])
         rem = np.stack([unknowns(np.asarray(rows[s], np.int64), r) for s in members])
-        update = np.full((fronts, r, r), shape.buffer, np.int64)
+        update = np.full((fronts, r, r // window), shape.buffer, np.int64)
         for b, s in enumerate(members):
             if not rows[s]:
                 continue
@@ -207,7 +213,7 @@ def analyse(
             r_s = np.asarray(rows[s])
             at = _expand(local(np.full(len(r_s), p), r_s), width[r_s])
             q = len(at)
-            update[b, :q, :q] = base[p] + at[:, None] * side[p] + at[None, :]
+            update[b, :q, : q // window] = base[p] + at[:, None] * side[p] + at[None, ::window]
         level_index.append(
             {
                 "eliminated": elim.astype(np.uint32),
@@ -434,6 +440,22 @@ def _batches(members: np.ndarray, eliminated: np.ndarray, remaining: np.ndarray)
     return groups
 
 
+def _add_windows(buffer: jax.Array, starts: jax.Array, values: jax.Array) -> jax.Array:
+    """`buffer[starts[...] + t] += values[..., t]` for t < w, values (..., w), in bounds."""
+    numbers = jax.lax.ScatterDimensionNumbers(
+        update_window_dims=(values.ndim - 1,),
+        inserted_window_dims=(),
+        scatter_dims_to_operand_dims=(0,),
+    )
+    return jax.lax.scatter_add(
+        buffer,
+        starts[..., None],
+        values,
+        numbers,
+        mode=jax.lax.GatherScatterMode.PROMISE_IN_BOUNDS,
+    )
+
+
 def _get(x: jax.Array, i: jax.Array) -> jax.Array:
     # Indices are unsigned and in bounds (padding reads the zero sink at the end), so no
     # wrapping of negative indices or masking of out-of-bounds ones is generated.
@@ -445,9 +467,10 @@ def assemble(pattern_shape: Shape, index: dict, blocks: Sequence[jax.Array]) -> 
     into their entries, and the padded diagonals set to one. Its last entry is a sink that
     padding writes zeros to."""
     dtype = blocks[0].dtype
-    buffer = jnp.zeros((pattern_shape.buffer + 1,), dtype)
+    w = pattern_shape.window
+    buffer = jnp.zeros((pattern_shape.buffer + w,), dtype)
     for block, entries in zip(blocks, index["entries"], strict=True):
-        buffer = buffer.at[entries].add(block, mode="promise_in_bounds")
+        buffer = _add_windows(buffer, entries, block.reshape(*entries.shape, w))
     return buffer.at[index["padding"]].set(1, mode="promise_in_bounds")
 
 
@@ -455,7 +478,7 @@ def factorise(pattern_shape: Shape, index: dict, buffer: jax.Array):
     """The supernodal Cholesky factor of the assembled buffer: per batch of fronts, `(L11,
     L21)` of shapes (fronts, k, k) and (fronts, r, k), `front = [[L11, 0], [L21, I]] [[L11^T,
     L21^T], [0, S]]` with S the Schur complement added into the parent's front."""
-    factor = []
+    factor, w = [], pattern_shape.window
     for (fronts, k, r, offset), level in zip(pattern_shape.levels, index["levels"], strict=True):
         side = k + r
         front = buffer[offset : offset + fronts * side * side].reshape(fronts, side, side)
@@ -465,7 +488,7 @@ def factorise(pattern_shape: Shape, index: dict, buffer: jax.Array):
                 L11, front[:, k:, :k], left_side=False, lower=True, transpose_a=True
             )
             schur = front[:, k:, k:] - jnp.einsum("bik,bjk->bij", L21, L21)
-            buffer = buffer.at[level["update"]].add(schur, mode="promise_in_bounds")
+            buffer = _add_windows(buffer, level["update"], schur.reshape(fronts, r, r // w, w))
         else:
             L21 = jnp.zeros((fronts, 0, k), buffer.dtype)
         factor.append((L11, L21))

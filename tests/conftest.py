@@ -34,6 +34,7 @@ def pytest_configure(config):
 # The slowest files (worker-seconds, `pytest --durations=0`), scheduled first: with
 # `--dist loadfile` a slow file collected last would run alone at the end.
 SLOW_FIRST = (
+    "test_lsq_gradients.py",
     "test_pose.py",
     "test_se3.py",
     "test_lsq.py",

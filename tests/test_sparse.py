@@ -69,6 +69,17 @@ def test_solve_matches_dense(problem):
     np.testing.assert_allclose(x, np.linalg.solve(A, rhs), rtol=0, atol=1e-12 * np.abs(x).max())
 
 
+@pytest.mark.float64("compares with a float64 dense solve to 1e-12")
+def test_windows_of_the_common_width():
+    """Widths 3 and 6: the Schur complements are added in windows of 3 entries."""
+    width, groups, group_widths, blocks, A = _problem(6, 60, 40, widths=(3, 6))
+    pattern = _sparse.analyse(width, groups, group_widths)
+    assert pattern.shape.window == 3
+    rhs = np.random.default_rng(7).normal(size=A.shape[0])
+    x = jax.jit(lambda b, r: _solve(pattern, b, r, 0.5))(blocks, rhs)
+    np.testing.assert_allclose(x, np.linalg.solve(A, rhs), rtol=0, atol=1e-12 * np.abs(x).max())
+
+
 def test_float32_and_vmap(problem):
     """Batches of matrices with one pattern under vmap, float32 within its precision."""
     pattern, blocks, A = problem
