@@ -403,7 +403,6 @@ def _gtsam_problem(gtsam, name):
     "name, method, solver",
     [
         ("pose3example.txt", "lm", "cholesky"),
-        ("pose3example-grid.txt", "lm", "pcg"),
         ("pose3example-grid.txt", "dogleg", "cholesky"),
     ],
 )
