@@ -1064,7 +1064,12 @@ def solve(
             "be concrete (NumPy arrays, or constants inside your jit), not traced"
         )
     # The pattern serves the cholesky solver and the gradients (which factorise the Hessian).
-    pattern = _pattern(layout, factors) if concrete else None
+    try:
+        pattern = _pattern(layout, factors) if concrete else None
+    except OverflowError:
+        if linear_solver == "cholesky":
+            raise
+        pattern = None  # too large to factorise: "auto" takes pcg (and gradients are refused)
     if linear_solver == "auto":
         fits = pattern is not None and pattern.shape.buffer <= _FRONT_LIMIT
         linear_solver = "cholesky" if fits else "pcg"

@@ -104,6 +104,9 @@ def analyse(
 
     Returns:
       The `Pattern`.
+
+    Raises:
+      OverflowError: if the fronts would take 2^32 entries or more.
     """
     var_width = np.asarray(widths, np.int64)
     n = var_width.shape[0]
@@ -143,6 +146,11 @@ def analyse(
             members_of.append((batch_of, members))
             offset += len(members) * (k + r) ** 2
     window = int(np.gcd.reduce(var_width)) if n else 1
+    if offset + window >= 2**32:
+        raise OverflowError(
+            f"the sparse factorisation's fronts would take {offset} entries, more than its "
+            "32-bit indices address"
+        )
     shape = Shape(size=int(var_width.sum()), buffer=offset, window=window, levels=tuple(batches))
     batch = np.empty(count, np.int64)
     for j, members in members_of:
