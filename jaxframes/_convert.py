@@ -156,16 +156,24 @@ def from_colmap_camera(
             f"camera {camera.camera_id}: COLMAP model {camera.model} has parameters "
             f"{', '.join(names)}, got shape {params.shape}"
         )
-    value = dict(zip(names, params.tolist()))
+    K, distortion = _colmap_intrinsics(camera.model, params)
+    return K.astype(dtype), None if distortion is None else distortion.astype(dtype)
+
+
+def _colmap_intrinsics(model: str, params, xp: Any = np):
+    """`(K, distortion or None)` of (..., P) parameters of an OpenCV-like COLMAP `model` (a
+    checked one), by the same arithmetic in NumPy or, with `xp=jnp`, traceable JAX."""
+    value = {name: params[..., k] for k, name in enumerate(_COLMAP_MODEL_PARAMS[model])}
     fx, fy = (value["f"], value["f"]) if "f" in value else (value["fx"], value["fy"])
-    cx, cy = value["cx"] - 0.5, value["cy"] - 0.5
-    K = np.asarray([[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]], dtype=dtype)
+    zero, one = xp.zeros_like(fx), xp.ones_like(fx)
+    rows = [fx, zero, value["cx"] - 0.5, zero, fy, value["cy"] - 0.5, zero, zero, one]
+    K = xp.stack(rows, axis=-1).reshape(fx.shape + (3, 3))
     given = {("k1" if name == "k" else name): v for name, v in value.items() if name[0] in "kp"}
     if not given:
         return K, None
     size = 4 if len(given) <= 4 else 8
-    distortion = [given.get(name, 0.0) for name in _OPENCV_COEFFICIENTS[:size]]
-    return K, np.asarray(distortion, dtype=dtype)
+    distortion = xp.stack([given.get(name, zero) for name in _OPENCV_COEFFICIENTS[:size]], -1)
+    return K, distortion
 
 
 def to_colmap_camera(

@@ -28,7 +28,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax.typing import ArrayLike
 
-from . import _frames, _se3, _so3, _sparse
+from . import _camera, _frames, _se3, _so3, _sparse
 from ._jit import _is_tracer
 from ._matrix import matmul
 from ._pose import _RUNNING, LOSSES, _ok, _robust, _status
@@ -39,20 +39,25 @@ __all__ = [
     "LINEAR_SOLVERS",
     "METHODS",
     "Result",
+    "bal_reprojection",
     "between",
     "chain_odometry",
     "factor",
     "prior",
+    "reprojection",
     "solve",
 ]
 
 #: Variable kinds and their tangent dimension (None: the vector's own length).
 KINDS = {"se3": 6, "so3": 3, "euclidean": None}
-LINEAR_SOLVERS = ("auto", "cholesky", "pcg")
+LINEAR_SOLVERS = ("auto", "cholesky", "pcg", "schur")
 METHODS = ("lm", "dogleg")
 # "auto" factorises while the fronts of the sparse Cholesky factorisation take at most this
 # many entries.
 _FRONT_LIMIT = 10**8
+# "schur" holds the reduced system and the (reduced x eliminated) coupling densely: at most
+# this many entries.
+_SCHUR_LIMIT = 10**8
 
 
 @functools.partial(
@@ -333,6 +338,125 @@ def _se3_factor(residual, linearise, indices, variable, measurements, informatio
     )
 
 
+def _reprojection_residual(T: jax.Array, X: jax.Array, data) -> jax.Array:
+    uv, K, distortion = data
+    return _camera._project(K, T[:3, :3] @ X + T[:3, 3], distortion) - uv
+
+
+def reprojection(
+    poses: str,
+    points: str,
+    pose_rows: ArrayLike,
+    point_rows: ArrayLike,
+    observations: ArrayLike,
+    K: ArrayLike,
+    distortion: ArrayLike | None = None,
+    information: ArrayLike | None = None,
+    *,
+    loss: str = "l2",
+    loss_scale: float = 1.0,
+) -> Factor:
+    """Reprojection factors of calibrated cameras: residual `project(K, T X) - uv` in pixels.
+
+    `T` is the camera's world -> camera frame (an SE(3) variable), `X` a world point (a
+    Euclidean 3-vector variable), `project` the pinhole with OpenCV's distortion
+    (`camera.project`). A point behind its camera has no image: its residual is NaN, so a
+    step that moves it there is rejected.
+
+    Args:
+      poses: the name of the SE(3) variable group of the cameras (world -> camera).
+      points: the name of the (n, 3) Euclidean variable group of the points.
+      pose_rows, point_rows: (m,) the camera and the point of each observation.
+      observations: (m, 2) measured pixels.
+      K: (3, 3) or (m, 3, 3) intrinsic matrices (held fixed).
+      distortion: None, or (k,) / (m, k) OpenCV coefficients, k in (4, 5, 8).
+      information: (m, 2, 2) information matrices in 1 / pixels^2, or None.
+      loss, loss_scale: as in `factor` (the scale in whitened pixels).
+
+    Returns:
+      The `Factor`.
+    """
+    uv = jnp.asarray(observations)
+    if uv.ndim != 2 or uv.shape[1] != 2:
+        raise ValueError(f"observations must have shape (m, 2), got {uv.shape}")
+    m = uv.shape[0]
+    K = jnp.asarray(K, uv.dtype)
+    if K.shape not in ((3, 3), (m, 3, 3)):
+        raise ValueError(f"K must have shape (3, 3) or ({m}, 3, 3), got {K.shape}")
+    K = jnp.broadcast_to(K, (m, 3, 3))
+    if distortion is not None:
+        distortion = jnp.asarray(distortion, uv.dtype)
+        if distortion.shape[-1:] not in ((4,), (5,), (8,)) or distortion.shape[:-1] not in (
+            (),
+            (m,),
+        ):
+            raise ValueError(
+                f"distortion must have shape (k,) or ({m}, k), k in (4, 5, 8), got "
+                f"{distortion.shape}"
+            )
+        distortion = jnp.broadcast_to(distortion, (m, distortion.shape[-1]))
+    return factor(
+        _reprojection_residual,
+        (poses, points),
+        (pose_rows, point_rows),
+        (uv, K, distortion),
+        information,
+        loss=loss,
+        loss_scale=loss_scale,
+    )
+
+
+def _bal_residual(camera: jax.Array, X: jax.Array, uv: jax.Array) -> jax.Array:
+    # BAL (Agarwal et al. 2010, grail.cs.washington.edu/projects/bal): P = R(w) X + t,
+    # p = -P_xy / P_z, u = f (1 + k1 |p|^2 + k2 |p|^4) p.
+    w, t, f, k1, k2 = camera[:3], camera[3:6], camera[6], camera[7], camera[8]
+    P = _so3.exp(w) @ X + t
+    p = -P[:2] / P[2]
+    r2 = jnp.dot(p, p)
+    return f * (1 + r2 * (k1 + k2 * r2)) * p - uv
+
+
+def bal_reprojection(
+    cameras: str,
+    points: str,
+    camera_rows: ArrayLike,
+    point_rows: ArrayLike,
+    observations: ArrayLike,
+    *,
+    loss: str = "l2",
+    loss_scale: float = 1.0,
+) -> Factor:
+    """Reprojection factors of BAL's camera (the "Bundle Adjustment in the Large" files).
+
+    A camera is a Euclidean 9-vector `(w, t, f, k1, k2)`: `P = exp(w) X + t` (w a rotation
+    vector), `p = -(P_x, P_y) / P_z` (BAL's cameras look down -z), and the predicted
+    observation `f (1 + k1 |p|^2 + k2 |p|^4) p`, with the image centre at the origin. The
+    camera's nine entries are all refined, each moved additively (as BAL's reference solver,
+    Ceres, does).
+
+    Args:
+      cameras: the name of the (n, 9) Euclidean variable group of the cameras.
+      points: the name of the (n, 3) Euclidean variable group of the points.
+      camera_rows, point_rows: (m,) the camera and the point of each observation.
+      observations: (m, 2) measured image coordinates.
+      loss, loss_scale: as in `factor`.
+
+    Returns:
+      The `Factor`.
+    """
+    uv = jnp.asarray(observations)
+    if uv.ndim != 2 or uv.shape[1] != 2:
+        raise ValueError(f"observations must have shape (m, 2), got {uv.shape}")
+    return factor(
+        _bal_residual,
+        (cameras, points),
+        (camera_rows, point_rows),
+        uv,
+        loss=loss,
+        loss_scale=loss_scale,
+    )
+
+
 def chain_odometry(edges: ArrayLike, measurements: ArrayLike, count: int) -> np.ndarray:
     """Initial poses by chaining the odometry edges `k -> k + 1` from `T_0 = I` (host NumPy,
     float64): `T_{k+1} = T_k Z_{k,k+1}`, the first such edge of each k.
@@ -562,6 +686,53 @@ def _pattern(layout: _Layout, factors: Sequence[Factor]) -> _sparse.Pattern:
     return _sparse.analyse(widths, groups, group_widths)
 
 
+def _solve_schur(blocks, layout: _Layout, g, damping, free, eliminate: str):
+    """The damped system with the variables of group `eliminate` (the points of a bundle
+    adjustment: no factor reads two of them) eliminated first (Brown 1958; Triggs et al. 2000,
+    sec. 6.1). Per point `V_p` (d x d), the coupling `W` of the other unknowns with it, and the
+    rest `A`: `(A - W V^-1 W^T) x_c = -g_c + W V^-1 g_p` is factorised densely (Cholesky),
+    then `x_p = V^-1 (-g_p - W^T x_c)`."""
+    k = layout.names.index(eliminate)
+    count, d, start = layout.counts[k], layout.dims[k], layout.offset(eliminate)
+    stop = start + count * d
+    reduced = layout.size - count * d
+    dtype = g.dtype
+
+    def position(columns):  # position of a column in the reduced vector
+        return jnp.where(columns < start, columns, columns - count * d)
+
+    V = jnp.zeros((count, d, d), dtype)
+    W = jnp.zeros((reduced, count, d), dtype)
+    A = jnp.zeros((reduced, reduced), dtype)
+    for b in blocks:
+        offsets = np.cumsum([0] + [layout.dims[layout.names.index(n)] for n in b.names])
+        kept = [
+            np.arange(offsets[a], offsets[a + 1]) for a, n in enumerate(b.names) if n != eliminate
+        ]
+        kept = np.concatenate(kept) if kept else np.zeros((0,), np.int64)
+        J_c, c = b.J[:, :, kept], position(b.columns[:, kept])
+        A = A.at[c[:, :, None], c[:, None, :]].add(jnp.einsum("mrd,mre->mde", J_c, J_c))
+        if eliminate in b.names:
+            a = b.names.index(eliminate)
+            J_p, rows = b.J[:, :, offsets[a] : offsets[a + 1]], b.rows[a]
+            V = V.at[rows].add(jnp.einsum("mrd,mre->mde", J_p, J_p))
+            W = W.at[c, rows[:, None]].add(jnp.einsum("mrd,mre->mde", J_c, J_p))
+    diagonal = _diagonal(blocks, layout.size, dtype)
+    shift = _scaling(diagonal, damping) + (1 - free)
+    V = V + jax.vmap(jnp.diag)(shift[start:stop].reshape(count, d))
+    A = A + jnp.diag(jnp.concatenate([shift[:start], shift[stop:]]))
+    g_p = g[start:stop].reshape(count, d)
+    g_c = jnp.concatenate([g[:start], g[stop:]])
+    V_inv = jnp.linalg.inv(V)
+    Y = jnp.einsum("cpe,pef->cpf", W, V_inv)  # W V^-1
+    S = A - Y.reshape(reduced, -1) @ W.reshape(reduced, -1).T
+    L = jnp.linalg.cholesky(S)
+    x_c = jax.scipy.linalg.cho_solve((L, True), jnp.einsum("cpf,pf->c", Y, g_p) - g_c)
+    x_p = jnp.einsum("pef,pf->pe", V_inv, -g_p - jnp.einsum("cpe,c->pe", W, x_c))
+    x = jnp.concatenate([x_c[:start], x_p.reshape(-1), x_c[start:]])
+    return x, jnp.all(jnp.isfinite(x)), jnp.int32(0)
+
+
 def _solve_pcg(blocks, layout, g, damping, free, tolerance, max_iterations):
     # Block-Jacobi preconditioner: the inverse of each variable's damped diagonal block.
     diagonal_blocks = _diagonal_blocks(blocks, layout, g.dtype)
@@ -628,6 +799,7 @@ class _Options:
     max_linear_iterations: int
     pattern: _sparse.Shape | None
     adjoint: _sparse.Shape | None
+    eliminate: str | None
 
 
 @dataclasses.dataclass(frozen=True)
@@ -698,6 +870,8 @@ def _where(condition: jax.Array, a, b):
 
 def _damped_step(blocks, layout, g, damping, free, index, options: _Options):
     """`(x, solved, cg_iterations)`: `(J^T J + damping diag(J^T J)) x = -g`."""
+    if options.eliminate is not None:  # "schur"
+        return _solve_schur(blocks, layout, g, damping, free, options.eliminate)
     if options.pattern is not None:
         return _solve_cholesky(blocks, g, damping, free, index, options.pattern)
     return _solve_pcg(
@@ -934,6 +1108,12 @@ def _implicit_fwd(optimum, factors, fixed, index, options):
 
 def _implicit_bwd(options: _Options, saved, cotangent):
     optimum, factors, fixed, index = saved
+    if options.linear_solver == "schur":
+        raise ValueError(
+            "gradients of lsq.solve factorise the Hessian with the sparse Cholesky; "
+            "linear_solver='schur' does not analyse its pattern: differentiate a solve with "
+            "linear_solver='cholesky' (or 'auto' without eliminate=)"
+        )
     if options.adjoint is None:
         raise ValueError(
             "gradients of lsq.solve factorise the Hessian with the sparse Cholesky, whose "
@@ -965,6 +1145,30 @@ _implicit = jax.custom_vjp(_implicit_value, nondiff_argnums=(4,))
 _implicit.defvjp(_implicit_fwd, _implicit_bwd)
 
 
+def _check_eliminate(eliminate: str | None, layout: _Layout, factors: Sequence[Factor]) -> None:
+    """Raises ValueError unless "schur" can eliminate the group `eliminate`."""
+    if eliminate not in layout.names:
+        raise ValueError(
+            f"linear_solver='schur' needs eliminate= one of {list(layout.names)}, got {eliminate!r}"
+        )
+    for k, f in enumerate(factors):
+        if f.variables.count(eliminate) > 1:
+            raise ValueError(
+                f"factors[{k}] reads {f.variables.count(eliminate)} variables of "
+                f"{eliminate!r}: the Schur complement eliminates only a group whose variables "
+                "no factor reads together"
+            )
+    k = layout.names.index(eliminate)
+    eliminated = layout.counts[k] * layout.dims[k]
+    reduced = layout.size - eliminated
+    if reduced * (reduced + eliminated) > _SCHUR_LIMIT:
+        raise ValueError(
+            f"linear_solver='schur' holds the reduced system ({reduced} unknowns) and its "
+            f"coupling to the {eliminated} eliminated ones densely: {reduced} x "
+            f"{reduced + eliminated} entries exceed {_SCHUR_LIMIT:.0e}; use 'pcg'"
+        )
+
+
 def _free(layout: _Layout, fixed, values) -> jax.Array:
     """(size,) one for each free unknown, zero for the fixed ones."""
     return jnp.concatenate(
@@ -982,6 +1186,7 @@ def solve(
     fixed: Mapping[str, ArrayLike] | None = None,
     method: str = "lm",
     linear_solver: str = "auto",
+    eliminate: str | None = None,
     max_iterations: int = 100,
     step_tolerance: float = 1e-10,
     cost_tolerance: float = 1e-12,
@@ -1006,7 +1211,12 @@ def solve(
         system after a nested-dissection ordering of the variables, analysed on the host once
         per call; exact), "pcg" (conjugate gradients with a block-Jacobi preconditioner,
         matrix-free) or "auto" (cholesky while its fronts take at most 1e8 entries and the
-        factors' indices are concrete, pcg otherwise).
+        factors' indices are concrete, pcg otherwise), or "schur" (the variables of group
+        `eliminate` eliminated first, the reduced system factorised densely: bundle
+        adjustment's points; at most 1e8 entries in the reduced system and its coupling to
+        them).
+      eliminate: for "schur", the variable group to eliminate (no factor may read two of its
+        variables); "auto" with `eliminate` given is "schur".
       max_iterations: the most iterations (accepted and rejected steps).
       step_tolerance: stop when `|step| <= step_tolerance (1 + |x|)`.
       cost_tolerance: stop when an accepted step decreases the cost by at most
@@ -1057,15 +1267,21 @@ def solve(
                 f"fixed[{name!r}] must be a ({v.shape[0]},) bool array, got {m.dtype}{m.shape}"
             )
         mask[name] = m
+    if eliminate is not None and linear_solver not in ("auto", "schur"):
+        raise ValueError(f"eliminate= is for linear_solver='schur', not {linear_solver!r}")
+    if eliminate is not None or linear_solver == "schur":
+        linear_solver = "schur"
+        _check_eliminate(eliminate, layout, factors)
     concrete = all(_concrete(i) for f in factors for i in f.indices)
     if linear_solver == "cholesky" and not concrete:
         raise ValueError(
             "linear_solver='cholesky' analyses the sparsity from the factors' indices, which must "
             "be concrete (NumPy arrays, or constants inside your jit), not traced"
         )
-    # The pattern serves the cholesky solver and the gradients (which factorise the Hessian).
+    # The pattern serves the cholesky solver and the gradients (which factorise the Hessian);
+    # "schur" needs neither (and refuses gradients).
     try:
-        pattern = _pattern(layout, factors) if concrete else None
+        pattern = _pattern(layout, factors) if concrete and linear_solver != "schur" else None
     except OverflowError:
         if linear_solver == "cholesky":
             raise
@@ -1085,6 +1301,7 @@ def solve(
         max_linear_iterations=max_linear_iterations,
         pattern=pattern.shape if pattern is not None and linear_solver == "cholesky" else None,
         adjoint=None if pattern is None else pattern.shape,
+        eliminate=eliminate,
     )
     index = None if pattern is None else pattern.index
     factors = tuple(factors)

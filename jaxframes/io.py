@@ -29,9 +29,11 @@ from . import _host
 __all__ = [
     "ColmapCamera",
     "ColmapImage",
+    "ColmapPoint3D",
     "PoseGraph",
     "read_colmap_cameras",
     "read_colmap_images",
+    "read_colmap_points3D",
     "read_euroc",
     "read_g2o",
     "read_kitti",
@@ -39,6 +41,7 @@ __all__ = [
     "read_tum",
     "write_colmap_cameras",
     "write_colmap_images",
+    "write_colmap_points3D",
     "write_euroc",
     "write_g2o",
     "write_kitti",
@@ -552,6 +555,96 @@ def write_colmap_images(path: str | os.PathLike, images) -> None:
             f.write(" ".join(_text(x) for x in [image.image_id, *pose, image.camera_id]))
             f.write(f" {image.name}\n")
             f.write(" ".join(f"{x!r} {y!r} {i}" for (x, y), i in zip(xys.tolist(), ids)) + "\n")
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class ColmapPoint3D:
+    """One line of COLMAP's `points3D.txt`:
+    `POINT3D_ID X Y Z R G B ERROR TRACK[] as (IMAGE_ID, POINT2D_IDX)`.
+
+    Attributes:
+      point3D_id: COLMAP's id.
+      xyz: (3,) float64 world position.
+      rgb: (3,) int64 colour, 0-255.
+      error: the mean reprojection error COLMAP stored, in pixels.
+      image_ids: (L,) int64 the images that observe the point.
+      point2D_idxs: (L,) int64 the keypoint of each observation in its image's `xys`.
+    """
+
+    point3D_id: int
+    xyz: np.ndarray
+    rgb: np.ndarray
+    error: float
+    image_ids: np.ndarray
+    point2D_idxs: np.ndarray
+
+
+def read_colmap_points3D(path: str | os.PathLike) -> dict[int, ColmapPoint3D]:
+    """Reads COLMAP's `points3D.txt` into `{point3D_id: ColmapPoint3D}` (in file order).
+
+    Raises:
+      ValueError: naming the file and line for a short line, a non-number, a non-integer id,
+        colour or track entry, a colour outside 0-255, a track whose length is odd, or a
+        repeated point id.
+    """
+    points: dict[int, ColmapPoint3D] = {}
+    for number, text in _lines(path):
+        fields = text.split()
+        if len(fields) < 8:
+            raise ValueError(
+                f"{_where(path, number)}: expected POINT3D_ID X Y Z R G B ERROR TRACK[], got "
+                f"{text[:80]!r}"
+            )
+        point3D_id = _integer(path, number, fields[0], "POINT3D_ID")
+        xyz = _numbers(path, number, fields[1:4], "X Y Z: ")
+        rgb = [_integer(path, number, f, "R G B") for f in fields[4:7]]
+        if not all(0 <= c <= 255 for c in rgb):
+            raise ValueError(f"{_where(path, number)}: R G B must be in 0-255, got {rgb}")
+        (error,) = _numbers(path, number, fields[7:8], "ERROR: ")
+        track = fields[8:]
+        if len(track) % 2:
+            raise ValueError(
+                f"{_where(path, number)}: TRACK[] must be IMAGE_ID POINT2D_IDX pairs, got "
+                f"{len(track)} fields"
+            )
+        track_ids = [_integer(path, number, f, "TRACK[]") for f in track]
+        if point3D_id in points:
+            raise ValueError(f"{_where(path, number)}: POINT3D_ID {point3D_id} appears twice")
+        points[point3D_id] = ColmapPoint3D(
+            point3D_id=point3D_id,
+            xyz=np.asarray(xyz, dtype=np.float64),
+            rgb=np.asarray(rgb, dtype=np.int64),
+            error=error,
+            image_ids=np.asarray(track_ids[0::2], dtype=np.int64),
+            point2D_idxs=np.asarray(track_ids[1::2], dtype=np.int64),
+        )
+    return points
+
+
+def write_colmap_points3D(path: str | os.PathLike, points) -> None:
+    """Writes `ColmapPoint3D`s (a dict from `read_colmap_points3D` or an iterable) as
+    `points3D.txt`, with COLMAP's header, floats in `repr` precision."""
+    points = list(points.values() if isinstance(points, dict) else points)
+    rows = []
+    for p in points:
+        image_ids = np.asarray(p.image_ids, dtype=np.int64).reshape(-1)
+        idxs = np.asarray(p.point2D_idxs, dtype=np.int64).reshape(-1)
+        if len(image_ids) != len(idxs):
+            raise ValueError(
+                f"point {p.point3D_id}: image_ids {image_ids.shape} and point2D_idxs "
+                f"{idxs.shape} must have the same length"
+            )
+        track = np.stack([image_ids, idxs], axis=1).reshape(-1).tolist()
+        xyz = np.asarray(p.xyz, dtype=np.float64).tolist()
+        rgb = np.asarray(p.rgb, dtype=np.int64).tolist()
+        rows.append([p.point3D_id, *xyz, *rgb, float(p.error), *track])
+    mean = sum(len(r) - 8 for r in rows) / 2 / len(rows) if rows else 0.0
+    header = (
+        "# 3D point list with one line of data per point:\n"
+        "#   POINT3D_ID, X, Y, Z, R, G, B, ERROR, TRACK[] as (IMAGE_ID, POINT2D_IDX)\n"
+        f"# Number of points: {len(rows)}, mean track length: {mean!r}"
+    )
+    _write_rows(path, header, rows)
 
 
 # --- Pose graphs: g2o (`VERTEX_SE3:QUAT`, `EDGE_SE3:QUAT`) and TORO / GTSAM 3D (`VERTEX3`,

@@ -158,6 +158,27 @@ COLMAP_IMAGES = """\
 """
 
 
+COLMAP_POINTS3D = """# 3D point list with one line of data per point:
+#   POINT3D_ID, X, Y, Z, R, G, B, ERROR, TRACK[] as (IMAGE_ID, POINT2D_IDX)
+# Number of points: 3, mean track length: 3.3334
+63390 1.67241 0.292931 0.609726 115 121 122 1.33927 16 6542 15 7345 6 6714 14 7227
+63376 2.01848 0.108877 -0.0260841 102 209 250 1.73449 16 6519 15 7322 14 7212 8 3991
+7 -0.5 1e-3 2 0 0 255 0
+"""
+
+
+def test_colmap_points3D_reads_the_documented_layout(tmp_path):
+    (tmp_path / "points3D.txt").write_text(COLMAP_POINTS3D)
+    points = io.read_colmap_points3D(tmp_path / "points3D.txt")
+    assert list(points) == [63390, 63376, 7]
+    first, _, last = points.values()
+    np.testing.assert_array_equal(first.xyz, [1.67241, 0.292931, 0.609726])
+    assert first.rgb.tolist() == [115, 121, 122] and first.error == 1.33927
+    assert first.image_ids.tolist() == [16, 15, 6, 14]
+    assert first.point2D_idxs.tolist() == [6542, 7345, 6714, 7227]
+    assert last.image_ids.shape == (0,) and last.point2D_idxs.dtype == np.int64
+
+
 def test_colmap_text_model_reads_the_documented_layout(tmp_path):
     (tmp_path / "cameras.txt").write_text(COLMAP_CAMERAS)
     (tmp_path / "images.txt").write_text(COLMAP_IMAGES)
@@ -188,9 +209,11 @@ def test_colmap_text_model_reads_the_documented_layout(tmp_path):
 def test_colmap_round_trips_are_byte_stable(tmp_path):
     (tmp_path / "cameras.txt").write_text(COLMAP_CAMERAS)
     (tmp_path / "images.txt").write_text(COLMAP_IMAGES)
+    (tmp_path / "points3D.txt").write_text(COLMAP_POINTS3D)
     for name, read, write in [
         ("cameras", io.read_colmap_cameras, io.write_colmap_cameras),
         ("images", io.read_colmap_images, io.write_colmap_images),
+        ("points3D", io.read_colmap_points3D, io.write_colmap_points3D),
     ]:
         first, second = tmp_path / f"{name}_1.txt", tmp_path / f"{name}_2.txt"
         original = read(tmp_path / f"{name}.txt")
@@ -292,6 +315,13 @@ POSE = "1 1 0 0 0 0 0 0 1 a.png\n"
         (io.read_colmap_images, POSE, r"f:1: image 1 has no keypoint line"),
         (io.read_colmap_images, POSE.replace("1 1", "1 0", 1) + "\n", r"f:1: the quaternion ha"),
         (io.read_colmap_images, (POSE + "\n") * 2, r"f:3: IMAGE_ID 1 appears twice"),
+        (io.read_colmap_points3D, "1 0 0 0 1 2 3\n", r"f:1: expected POINT3D_ID X Y Z R G B"),
+        (io.read_colmap_points3D, "1 0 0 z 1 2 3 0\n", r"f:1: X Y Z: not a number: 'z'"),
+        (io.read_colmap_points3D, "1 0 0 0 1 2 256 0\n", r"f:1: R G B must be in 0-255"),
+        (io.read_colmap_points3D, "1 0 0 0 1 2.5 3 0\n", r"f:1: R G B must be an integer"),
+        (io.read_colmap_points3D, "1 0 0 0 1 2 3 0 4\n", r"f:1: TRACK\[\] must be IMAGE_ID POI"),
+        (io.read_colmap_points3D, "1 0 0 0 1 2 3 0 4 x\n", r"f:1: TRACK\[\] must be an integer"),
+        (io.read_colmap_points3D, "1 0 0 0 1 2 3 0\n" * 2, r"f:2: POINT3D_ID 1 appears twice"),
     ],
 )
 def test_malformed_lines_name_file_and_line(tmp_path, read, text, message):

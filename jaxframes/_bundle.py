@@ -1,0 +1,221 @@
+"""Bundle adjustment of a COLMAP text model (`io.read_colmap_*`): its images, points and cameras
+as `lsq` variables, its observations as reprojection factors."""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Mapping
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from . import _camera, _host
+from ._convert import _COLMAP_OPENCV_MODELS, _colmap_intrinsics
+from ._lsq import Factor, factor, reprojection
+from .io import _COLMAP_MODEL_PARAMS, ColmapCamera, ColmapImage, ColmapPoint3D
+
+__all__ = ["ColmapProblem", "colmap_problem"]
+
+
+@dataclasses.dataclass(frozen=True)
+class _IntrinsicsResidual:
+    """Reprojection residual of a COLMAP camera whose parameters `refined` (positions in
+    COLMAP's order) are the variable `theta`, the others held in the data."""
+
+    model: str
+    refined: tuple[int, ...]
+
+    def __call__(self, T: jax.Array, X: jax.Array, theta: jax.Array, data) -> jax.Array:
+        uv, params = data
+        K, distortion = _colmap_intrinsics(
+            self.model, params.at[np.array(self.refined)].set(theta), jnp
+        )
+        return _camera._project(K, T[:3, :3] @ X + T[:3, 3], distortion) - uv
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class ColmapProblem:
+    """A COLMAP model as a least-squares problem for `lsq.solve` (see `colmap_problem`).
+
+    Attributes:
+      values: `{"poses": (n, 4, 4) T_cam_world of the images, "points": (p, 3) world points}`
+        and, when intrinsics are refined, `"intrinsics": (c, q)` the refined parameters of
+        each camera; float64 NumPy.
+      factors: the reprojection factors, one group.
+      image_ids, point3D_ids, camera_ids: the COLMAP ids of the rows of the variables.
+      refined: the names of the refined camera parameters (COLMAP's order), () for none.
+      cameras, images, points3D: the model it was built from.
+    """
+
+    values: dict[str, np.ndarray]
+    factors: tuple[Factor, ...]
+    image_ids: np.ndarray
+    point3D_ids: np.ndarray
+    camera_ids: np.ndarray
+    refined: tuple[str, ...]
+    cameras: dict[int, ColmapCamera]
+    images: dict[int, ColmapImage]
+    points3D: dict[int, ColmapPoint3D]
+
+    def to_colmap(
+        self, values: Mapping[str, jax.Array | np.ndarray]
+    ) -> tuple[dict[int, ColmapCamera], dict[int, ColmapImage], dict[int, ColmapPoint3D]]:
+        """The model with `values` (e.g. `lsq.solve(...).values`) in place of its poses,
+        points and refined parameters, ready for `io.write_colmap_*` (float64 NumPy)."""
+        T = np.asarray(values["poses"], np.float64)
+        q = _host.matrix_to_quaternion(T[:, :3, :3])
+        images = {
+            i: dataclasses.replace(self.images[i], qvec=q[k], tvec=T[k, :3, 3].copy())
+            for k, i in enumerate(self.image_ids.tolist())
+        }
+        X = np.asarray(values["points"], np.float64)
+        points3D = {
+            i: dataclasses.replace(self.points3D[i], xyz=X[k].copy())
+            for k, i in enumerate(self.point3D_ids.tolist())
+        }
+        cameras = dict(self.cameras)
+        if self.refined:
+            theta = np.asarray(values["intrinsics"], np.float64)
+            for k, i in enumerate(self.camera_ids.tolist()):
+                names = _COLMAP_MODEL_PARAMS[cameras[i].model]
+                params = np.array(cameras[i].params, np.float64)
+                params[[names.index(n) for n in self.refined]] = theta[k]
+                cameras[i] = dataclasses.replace(cameras[i], params=params)
+        return cameras, images, points3D
+
+
+def colmap_problem(
+    cameras: Mapping[int, ColmapCamera],
+    images: Mapping[int, ColmapImage],
+    points3D: Mapping[int, ColmapPoint3D],
+    *,
+    refine_intrinsics: bool = False,
+    loss: str = "l2",
+    loss_scale: float = 1.0,
+) -> ColmapProblem:
+    """Bundle adjustment of a COLMAP model as `lsq` variables and factors.
+
+    Every keypoint of an image that names a 3D point of `points3D` is one observation; its
+    residual is the camera's projection of the point minus the keypoint, in pixels (OpenCV's
+    pixel convention: COLMAP's keypoints and principal points move by -0.5). Solve it with the
+    points eliminated, holding some poses fixed for the gauge (seven degrees of freedom: a
+    similarity of the whole scene), e.g. the first two images as COLMAP does:
+
+        problem = lsq.colmap_problem(*model)
+        fixed = {"poses": np.arange(len(problem.image_ids)) < 2}
+        result = lsq.solve(problem.values, problem.factors, fixed=fixed, eliminate="points")
+        cameras, images, points3D = problem.to_colmap(result.values)
+
+    Args:
+      cameras, images, points3D: the model, from `io.read_colmap_cameras`,
+        `io.read_colmap_images` and `io.read_colmap_points3D`.
+      refine_intrinsics: also refine each camera's parameters except its principal point (as
+        COLMAP's bundle adjuster does by default: focal lengths and distortion); the cameras
+        must then share one model.
+      loss, loss_scale: the robust loss of the factors (see `lsq.factor`), in pixels.
+
+    Returns:
+      The `ColmapProblem`.
+
+    Raises:
+      ValueError: for a camera model without OpenCV's distortion (fisheye, FOV, thin prism),
+        an image whose camera is missing, a keypoint index outside its image, a point whose
+        track does not match the images' keypoints, or mixed models with `refine_intrinsics`.
+    """
+    for camera in cameras.values():
+        if camera.model not in _COLMAP_OPENCV_MODELS:
+            raise ValueError(
+                f"camera {camera.camera_id}: COLMAP model {camera.model} is not supported; "
+                f"supported: {', '.join(_COLMAP_OPENCV_MODELS)}"
+            )
+    image_ids = np.array(list(images), np.int64)
+    point3D_ids = np.array(list(points3D), np.int64)
+    camera_ids = np.array(list(cameras), np.int64)
+    point_row = {i: k for k, i in enumerate(point3D_ids.tolist())}
+    camera_row = {i: k for k, i in enumerate(camera_ids.tolist())}
+    pose_rows, point_rows, uv, camera_rows = [], [], [], []
+    for k, image in enumerate(images.values()):
+        if image.camera_id not in camera_row:
+            raise ValueError(f"image {image.image_id}: camera {image.camera_id} is not in cameras")
+        seen = np.array([i in point_row for i in image.point3D_ids.tolist()], bool)
+        seen = seen.reshape(image.point3D_ids.shape)
+        pose_rows.append(np.full(seen.sum(), k))
+        point_rows.append([point_row[i] for i in image.point3D_ids[seen].tolist()])
+        uv.append(image.xys[seen] - 0.5)
+        camera_rows.append(np.full(seen.sum(), camera_row[image.camera_id]))
+    for point in points3D.values():
+        for i, j in zip(point.image_ids.tolist(), point.point2D_idxs.tolist(), strict=True):
+            image = images.get(i)
+            if image is None or not 0 <= j < len(image.point3D_ids):
+                raise ValueError(
+                    f"point {point.point3D_id}: its track names keypoint {j} of image {i}, "
+                    "which the images do not have"
+                )
+            if image.point3D_ids[j] != point.point3D_id:
+                raise ValueError(
+                    f"point {point.point3D_id}: keypoint {j} of image {i} observes point "
+                    f"{image.point3D_ids[j]}, not this one"
+                )
+    pose_rows, camera_rows = np.concatenate(pose_rows), np.concatenate(camera_rows)
+    point_rows = np.concatenate([np.asarray(r, np.int64) for r in point_rows])
+    uv = np.concatenate(uv).reshape(-1, 2)
+    q = np.array([image.qvec for image in images.values()], np.float64).reshape(-1, 4)
+    t = np.array([image.tvec for image in images.values()], np.float64).reshape(-1, 3)
+    T = _host.assemble(_host.quaternion_to_matrix(q), t)
+    X = np.array([p.xyz for p in points3D.values()], np.float64).reshape(-1, 3)
+    values = {"poses": T, "points": X}
+    refined: tuple[int, ...] = ()
+    if not refine_intrinsics:
+        intrinsics = [_colmap_intrinsics(c.model, np.asarray(c.params)) for c in cameras.values()]
+        K = np.stack([k for k, _ in intrinsics])[camera_rows]
+        size = max((0 if d is None else len(d) for _, d in intrinsics), default=0)
+        distortion = None
+        if size:  # zero coefficients leave a camera undistorted
+            padded = [
+                np.zeros(size) if d is None else np.pad(d, (0, size - len(d)))
+                for _, d in intrinsics
+            ]
+            distortion = np.stack(padded)[camera_rows]
+        f = reprojection(
+            "poses",
+            "points",
+            pose_rows,
+            point_rows,
+            uv,
+            K,
+            distortion,
+            loss=loss,
+            loss_scale=loss_scale,
+        )
+        names: tuple[str, ...] = ()
+    else:
+        models = {c.model for c in cameras.values()}
+        if len(models) != 1:
+            raise ValueError(
+                f"refine_intrinsics needs the cameras to share one model, got {sorted(models)}"
+            )
+        (model,) = models
+        names = _COLMAP_MODEL_PARAMS[model]
+        refined = tuple(k for k, n in enumerate(names) if n not in ("cx", "cy"))
+        params = np.stack([np.asarray(c.params, np.float64) for c in cameras.values()])
+        values["intrinsics"] = params[:, refined]
+        f = factor(
+            _IntrinsicsResidual(model, refined),
+            ("poses", "points", "intrinsics"),
+            (pose_rows, point_rows, camera_rows),
+            (uv, params[camera_rows]),
+            loss=loss,
+            loss_scale=loss_scale,
+        )
+    return ColmapProblem(
+        values=values,
+        factors=(f,),
+        image_ids=image_ids,
+        point3D_ids=point3D_ids,
+        camera_ids=camera_ids,
+        refined=tuple(names[k] for k in refined),
+        cameras=dict(cameras),
+        images=dict(images),
+        points3D=dict(points3D),
+    )

@@ -1,0 +1,46 @@
+"""COLMAP's own synthetic reconstructions and Ceres bundle adjustment (pycolmap), the reference
+for `lsq.colmap_problem`; shared by the tests and `benchmarks/bench_ba.py`."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+
+def synthetic_model(pycolmap, directory: Path, images: int, points: int, seed: int = 0):
+    """A noised pycolmap reconstruction (one SIMPLE_RADIAL camera per image; noise 1 px,
+    0.05 on the points, 0.5 deg and 0.05 on the poses) written as a text model to
+    `directory`; returns the reconstruction."""
+    pycolmap.set_random_seed(seed)
+    options = pycolmap.SyntheticDatasetOptions()
+    options.num_rigs, options.num_cameras_per_rig, options.num_frames_per_rig = images, 1, 1
+    options.num_points3D = points
+    reconstruction = pycolmap.synthesize_dataset(options)
+    noise = pycolmap.SyntheticNoiseOptions()
+    noise.point2D_stddev, noise.point3D_stddev = 1.0, 0.05
+    noise.rig_from_world_rotation_stddev, noise.rig_from_world_translation_stddev = 0.5, 0.05
+    pycolmap.synthesize_noise(noise, reconstruction)
+    directory.mkdir(parents=True, exist_ok=True)
+    reconstruction.write_text(str(directory))
+    return reconstruction
+
+
+def ceres_adjust(pycolmap, reconstruction, refine_intrinsics: bool, fixed: int = 2):
+    """COLMAP's bundle adjustment (Ceres) of `reconstruction` in place, the poses of the
+    `fixed` lowest image ids held, the intrinsics (focal length and distortion) refined or
+    not, tolerances tightened so that it stops at the optimum; returns Ceres' summary."""
+    options = pycolmap.BundleAdjustmentOptions()
+    options.refine_focal_length = options.refine_extra_params = refine_intrinsics
+    options.refine_principal_point = False
+    options.print_summary = False
+    solver = options.ceres.solver_options
+    solver.function_tolerance = solver.gradient_tolerance = solver.parameter_tolerance = 1e-14
+    solver.max_num_iterations = 200
+    solver.num_threads = 1
+    config = pycolmap.BundleAdjustmentConfig()
+    ids = sorted(reconstruction.images)
+    for i in ids:
+        config.add_image(i)
+    for i in ids[:fixed]:
+        config.set_constant_rig_from_world_pose(reconstruction.image(i).frame_id)
+    adjuster = pycolmap.create_default_bundle_adjuster(options, config, reconstruction)
+    return adjuster.solve()

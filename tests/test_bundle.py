@@ -1,0 +1,175 @@
+"""Bundle adjustment: `lsq.reprojection`, `lsq.bal_reprojection`, the Schur-complement solver
+and `lsq.colmap_problem`, against COLMAP's own Ceres bundle adjuster (pycolmap) on its
+synthetic reconstructions, OpenCV's projection and a NumPy BAL camera."""
+
+from __future__ import annotations
+
+import cv2
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from _colmap import ceres_adjust, synthetic_model
+from scipy.spatial.transform import Rotation
+
+from jaxframes import io, lsq
+
+pytestmark = pytest.mark.float64("compares optima with Ceres' float64 ones")
+
+
+def _model(directory):
+    return (
+        io.read_colmap_cameras(directory / "cameras.txt"),
+        io.read_colmap_images(directory / "images.txt"),
+        io.read_colmap_points3D(directory / "points3D.txt"),
+    )
+
+
+def _fixed(problem, count=2):
+    return {"poses": np.arange(len(problem.image_ids)) < count}
+
+
+@pytest.mark.parametrize("refine_intrinsics", (False, True))
+def test_colmap_bundle_adjustment_equals_ceres(tmp_path, refine_intrinsics):
+    pycolmap = pytest.importorskip("pycolmap")
+    reconstruction = synthetic_model(pycolmap, tmp_path, images=10, points=300)
+    problem = lsq.colmap_problem(*_model(tmp_path), refine_intrinsics=refine_intrinsics)
+    assert problem.factors[0].indices[0].shape == (3000,)
+    summary = ceres_adjust(pycolmap, reconstruction, refine_intrinsics).ceres_summary
+    assert summary.termination_type.name == "CONVERGENCE"
+    result = lsq.solve(problem.values, problem.factors, fixed=_fixed(problem), eliminate="points")
+    assert bool(result.ok)
+    # Both costs are 1/2 sum |r|^2 in pixels; the fixed poses fix the gauge, so the optimum
+    # itself is unique too.
+    np.testing.assert_allclose(float(result.cost), summary.final_cost, rtol=1e-9)
+    cameras, images, points3D = problem.to_colmap(result.values)
+    for i, point in points3D.items():
+        np.testing.assert_allclose(point.xyz, reconstruction.points3D[i].xyz, atol=1e-7)
+    for i, image in images.items():
+        T = reconstruction.image(i).cam_from_world().matrix()
+        np.testing.assert_allclose(image.tvec, T[:, 3], atol=1e-7)
+        R = Rotation.from_quat(image.qvec[[1, 2, 3, 0]]).as_matrix()
+        np.testing.assert_allclose(R, T[:, :3], atol=1e-8)
+    # Focal length and distortion trade off along a direction of almost flat cost: equal costs
+    # to 1e-14 leave them equal to about the square root of that.
+    for i, camera in cameras.items():
+        np.testing.assert_allclose(
+            camera.params, reconstruction.cameras[i].params, rtol=1e-6, atol=1e-8
+        )
+    if not refine_intrinsics:
+        assert all(cameras[i] is problem.cameras[i] for i in cameras)
+    # The adjusted model written as text reads back to the same problem.
+    io.write_colmap_images(tmp_path / "images.txt", images)
+    io.write_colmap_points3D(tmp_path / "points3D.txt", points3D)
+    io.write_colmap_cameras(tmp_path / "cameras.txt", cameras)
+    again = lsq.colmap_problem(*_model(tmp_path), refine_intrinsics=refine_intrinsics)
+    for name, value in again.values.items():
+        np.testing.assert_allclose(value, result.values[name], atol=1e-12)
+
+
+@pytest.fixture(scope="module")
+def small_model(tmp_path_factory):
+    pycolmap = pytest.importorskip("pycolmap")
+    directory = tmp_path_factory.mktemp("model")
+    synthetic_model(pycolmap, directory, images=4, points=40, seed=1)
+    return _model(directory)
+
+
+def test_schur_steps_equal_the_sparse_cholesky(small_model):
+    problem = lsq.colmap_problem(*small_model, refine_intrinsics=True)
+    fixed = _fixed(problem)
+    schur = lsq.solve(problem.values, problem.factors, fixed=fixed, eliminate="points")
+    cholesky = lsq.solve(problem.values, problem.factors, fixed=fixed, linear_solver="cholesky")
+    assert int(schur.iterations) == int(cholesky.iterations)
+    np.testing.assert_allclose(schur.cost_history, cholesky.cost_history, rtol=1e-10)
+    for name in problem.values:
+        np.testing.assert_allclose(schur.values[name], cholesky.values[name], atol=1e-9)
+    # The fixed poses do not move.
+    np.testing.assert_array_equal(schur.values["poses"][:2], problem.values["poses"][:2])
+
+
+def test_reprojection_equals_opencv():
+    rng = np.random.default_rng(0)
+    m = 20
+    rvec, tvec = rng.normal(size=(3, 3)) * 0.3, rng.normal(size=(3, 3)) * 0.2
+    T = np.tile(np.eye(4), (3, 1, 1))
+    T[:, :3, :3] = Rotation.from_rotvec(rvec).as_matrix()
+    T[:, :3, 3] = tvec
+    X = rng.normal(size=(m, 3)) * 0.5 + [0, 0, 4]
+    rows = rng.integers(0, 3, m)
+    K = np.array([[800.0, 0, 320], [0, 780, 240], [0, 0, 1]])
+    distortion = np.array([0.1, -0.05, 0.001, 0.002, 0.01])
+    uv = rng.normal(size=(m, 2))
+    f = lsq.reprojection("poses", "points", rows, np.arange(m), uv, K, distortion)
+    r = jax.vmap(f.residual)(jnp.asarray(T[rows]), jnp.asarray(X), f.data)
+    for k in range(m):
+        expected, _ = cv2.projectPoints(X[k], rvec[rows[k]], tvec[rows[k]], K, distortion)
+        np.testing.assert_allclose(r[k], expected.reshape(2) - uv[k], atol=1e-9)
+
+
+def test_bal_camera_equals_numpy():
+    rng = np.random.default_rng(1)
+    m = 16
+    cameras = np.concatenate(
+        [rng.normal(size=(m, 3)) * 0.5, rng.normal(size=(m, 3)), [[500.0, -0.1, 0.02]] * m], 1
+    )
+    X = rng.normal(size=(m, 3)) + [0, 0, -5]  # BAL's cameras look down -z
+    uv = rng.normal(size=(m, 2))
+    f = lsq.bal_reprojection("cameras", "points", np.arange(m), np.arange(m), uv)
+    r = jax.vmap(f.residual)(jnp.asarray(cameras), jnp.asarray(X), f.data)
+    P = Rotation.from_rotvec(cameras[:, :3]).apply(X) + cameras[:, 3:6]
+    p = -P[:, :2] / P[:, 2:]
+    n2 = np.sum(p * p, axis=1, keepdims=True)
+    scale = cameras[:, 6:7] * (1 + cameras[:, 7:8] * n2 + cameras[:, 8:9] * n2**2)
+    np.testing.assert_allclose(r, scale * p - uv, rtol=1e-12, atol=1e-9)
+
+
+def test_bundle_adjustment_rejects_bad_input(small_model):
+    cameras, images, points3D = small_model
+    problem = lsq.colmap_problem(cameras, images, points3D)
+    values, factors = problem.values, problem.factors
+    with pytest.raises(ValueError, match=r"eliminate= one of \['points', 'poses'\], got 'pts'"):
+        lsq.solve(values, factors, eliminate="pts")
+    with pytest.raises(ValueError, match=r"needs eliminate= one of"):
+        lsq.solve(values, factors, linear_solver="schur")
+    with pytest.raises(ValueError, match=r"eliminate= is for linear_solver='schur', not 'pcg'"):
+        lsq.solve(values, factors, linear_solver="pcg", eliminate="points")
+    pair = lsq.factor(lambda a, b, _: a - b, ("points", "points"), ([0], [1]))
+    with pytest.raises(ValueError, match=r"factors\[1\] reads 2 variables of 'points'"):
+        lsq.solve(values, (*factors, pair), eliminate="points")
+    many = {"poses": np.tile(np.eye(4), (1700, 1, 1)), "points": values["points"]}
+    with pytest.raises(ValueError, match=r"reduced system \(10200 unknowns\).*use 'pcg'"):
+        lsq.solve(many, factors, eliminate="points")
+    # Gradients factorise the sparse Hessian, which "schur" does not analyse.
+    with pytest.raises(ValueError, match=r"linear_solver='schur' does not analyse"):
+        jax.grad(
+            lambda fs: (
+                lsq.solve(values, fs, max_iterations=1, eliminate="points").values["points"].sum()
+            ),
+            allow_int=True,
+        )(factors)
+    with pytest.raises(ValueError, match=r"observations must have shape \(m, 2\)"):
+        lsq.reprojection("poses", "points", [0], [0], np.zeros((1, 3)), np.eye(3))
+    with pytest.raises(ValueError, match=r"K must have shape \(3, 3\) or \(1, 3, 3\)"):
+        lsq.reprojection("poses", "points", [0], [0], np.zeros((1, 2)), np.eye(4))
+    with pytest.raises(ValueError, match=r"distortion must have shape \(k,\) or \(1, k\)"):
+        lsq.reprojection("poses", "points", [0], [0], np.zeros((1, 2)), np.eye(3), np.zeros(3))
+    # The model's own consistency.
+    first = next(iter(points3D.values()))
+    wrong = dict(points3D)
+    wrong[first.point3D_id] = io.ColmapPoint3D(
+        first.point3D_id, first.xyz, first.rgb, 0.0, first.image_ids, first.point2D_idxs + 1
+    )
+    with pytest.raises(ValueError, match=rf"point {first.point3D_id}: keypoint"):
+        lsq.colmap_problem(cameras, images, wrong)
+    fisheye = dict(cameras)
+    camera = next(iter(cameras.values()))
+    fisheye[camera.camera_id] = io.ColmapCamera(
+        camera.camera_id, "OPENCV_FISHEYE", 640, 480, np.zeros(8)
+    )
+    with pytest.raises(ValueError, match=r"COLMAP model OPENCV_FISHEYE is not supported"):
+        lsq.colmap_problem(fisheye, images, points3D)
+    pinhole = dict(cameras)
+    pinhole[camera.camera_id] = io.ColmapCamera(camera.camera_id, "PINHOLE", 640, 480, np.ones(4))
+    with pytest.raises(ValueError, match=r"share one model, got \['PINHOLE', 'SIMPLE_RADIAL'\]"):
+        lsq.colmap_problem(pinhole, images, points3D, refine_intrinsics=True)
