@@ -3,6 +3,7 @@ for `lsq.colmap_problem`; shared by the tests and `benchmarks/bench_ba.py`."""
 
 from __future__ import annotations
 
+import time
 from pathlib import Path
 
 
@@ -24,10 +25,12 @@ def synthetic_model(pycolmap, directory: Path, images: int, points: int, seed: i
     return reconstruction
 
 
-def ceres_adjust(pycolmap, reconstruction, refine_intrinsics: bool, fixed: int = 2):
-    """COLMAP's bundle adjustment (Ceres) of `reconstruction` in place, the poses of the
-    `fixed` lowest image ids held, the intrinsics (focal length and distortion) refined or
-    not, tolerances tightened so that it stops at the optimum; returns Ceres' summary."""
+def ceres_adjust(pycolmap, reconstruction, refine_intrinsics: bool, threads: int = 1, timings=None):
+    """COLMAP's bundle adjustment (Ceres) of `reconstruction` in place, the poses of the two
+    lowest image ids held, the intrinsics (focal length and distortion) refined or not,
+    tolerances tightened so that it stops at the optimum, on `threads` threads (-1: all);
+    returns COLMAP's summary. `timings`, a dict, receives the seconds of building the
+    adjuster ("setup") and of its solve ("solve")."""
     options = pycolmap.BundleAdjustmentOptions()
     options.refine_focal_length = options.refine_extra_params = refine_intrinsics
     options.refine_principal_point = False
@@ -35,12 +38,17 @@ def ceres_adjust(pycolmap, reconstruction, refine_intrinsics: bool, fixed: int =
     solver = options.ceres.solver_options
     solver.function_tolerance = solver.gradient_tolerance = solver.parameter_tolerance = 1e-14
     solver.max_num_iterations = 200
-    solver.num_threads = 1
+    solver.num_threads = threads
     config = pycolmap.BundleAdjustmentConfig()
     ids = sorted(reconstruction.images)
     for i in ids:
         config.add_image(i)
-    for i in ids[:fixed]:
+    for i in ids[:2]:
         config.set_constant_rig_from_world_pose(reconstruction.image(i).frame_id)
+    start = time.perf_counter()
     adjuster = pycolmap.create_default_bundle_adjuster(options, config, reconstruction)
-    return adjuster.solve()
+    middle = time.perf_counter()
+    summary = adjuster.solve()
+    if timings is not None:
+        timings.update(setup=middle - start, solve=time.perf_counter() - middle)
+    return summary
