@@ -1,5 +1,6 @@
 """Trajectory, reconstruction and pose-graph files: TUM, KITTI, EuRoC, COLMAP's text model,
-and 3D pose graphs in g2o's and TORO's (GTSAM's `load3D`) formats.
+BAL's bundle-adjustment problems, and 3D pose graphs in g2o's and TORO's (GTSAM's `load3D`)
+formats.
 
 Readers return NumPy arrays (files are host data; pass them to jaxframes functions as they
 are): float64 numbers and int64 ids and nanosecond timestamps. Readers and writers compute on
@@ -16,6 +17,7 @@ measurements `T_i_j` and information matrices in jaxframes' tangent order `(v, o
 
 from __future__ import annotations
 
+import bz2
 import dataclasses
 import math
 import os
@@ -27,10 +29,12 @@ import numpy as np
 from . import _host
 
 __all__ = [
+    "BALProblem",
     "ColmapCamera",
     "ColmapImage",
     "ColmapPoint3D",
     "PoseGraph",
+    "read_bal",
     "read_colmap_cameras",
     "read_colmap_images",
     "read_colmap_points3D",
@@ -39,6 +43,7 @@ __all__ = [
     "read_kitti",
     "read_toro3d",
     "read_tum",
+    "write_bal",
     "write_colmap_cameras",
     "write_colmap_images",
     "write_colmap_points3D",
@@ -55,8 +60,12 @@ def _where(path: str | os.PathLike, number: int) -> str:
 
 
 def _lines(path: str | os.PathLike, *, keep_blank: bool = False) -> Iterator[tuple[int, str]]:
-    """The data lines of a text file (stripped) with their 1-based numbers; comments skipped."""
-    with open(path, encoding="utf-8") as f:
+    """The data lines of a text file (stripped) with their 1-based numbers; comments skipped.
+    A name ending in `.bz2` is read through bzip2."""
+    compressed = os.fspath(path).endswith(".bz2")
+    with (
+        bz2.open(path, "rt", encoding="utf-8") if compressed else open(path, encoding="utf-8") as f
+    ):
         for number, line in enumerate(f, start=1):
             text = line.strip()
             if text.startswith("#") or (not text and not keep_blank):
@@ -645,6 +654,109 @@ def write_colmap_points3D(path: str | os.PathLike, points) -> None:
         f"# Number of points: {len(rows)}, mean track length: {mean!r}"
     )
     _write_rows(path, header, rows)
+
+
+# --- BAL: "Bundle Adjustment in the Large" (Agarwal et al. 2010) ------------------------------
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class BALProblem:
+    """A BAL problem file (grail.cs.washington.edu/projects/bal).
+
+    Attributes:
+      cameras: (n, 9) float64 `(w, t, f, k1, k2)`: rotation vector, translation, focal length
+        and radial distortion (`lsq.bal_reprojection` gives the model).
+      points: (p, 3) float64 world points.
+      camera_index, point_index: (m,) int64 the camera and the point of each observation.
+      observations: (m, 2) float64 image coordinates, the origin at the image centre.
+    """
+
+    cameras: np.ndarray
+    points: np.ndarray
+    camera_index: np.ndarray
+    point_index: np.ndarray
+    observations: np.ndarray
+
+
+def read_bal(path: str | os.PathLike) -> BALProblem:
+    """Reads a BAL problem: a line `n p m`, m lines `camera point x y`, then the 9 n camera
+    and 3 p point parameters (one per line in the published files; any split is read). Files
+    ending in `.bz2`, as they are published, are decompressed on the fly.
+
+    Raises:
+      ValueError: naming the file and line for a bad header, a short or non-number line, an
+        index outside the cameras or points, too few parameters (the last line) or too many.
+    """
+    lines = _lines(path)
+    first = next(lines, None)
+    if first is None:
+        raise ValueError(f"{os.fspath(path)}: empty file, expected the header n p m")
+    number, text = first
+    header = text.split()
+    if len(header) != 3:
+        raise ValueError(f"{_where(path, number)}: expected the header n p m, got {text[:80]!r}")
+    n, p, m = (_integer(path, number, f, "the header's n p m") for f in header)
+    if min(n, p, m) < 0:
+        raise ValueError(f"{_where(path, number)}: negative count in the header {text!r}")
+    indices = np.zeros((m, 2), np.int64)
+    observations = np.zeros((m, 2), np.float64)
+    for k in range(m):
+        entry = next(lines, None)
+        if entry is None:
+            raise ValueError(f"{_where(path, number)}: the file ends after {k} of {m} observations")
+        number, text = entry
+        fields = text.split()
+        if len(fields) != 4:
+            raise ValueError(
+                f"{_where(path, number)}: expected camera point x y, got {text[:80]!r}"
+            )
+        camera, point = (_integer(path, number, f, "the camera and point") for f in fields[:2])
+        if not (0 <= camera < n and 0 <= point < p):
+            raise ValueError(
+                f"{_where(path, number)}: camera {camera} / point {point} outside the {n} "
+                f"cameras / {p} points"
+            )
+        indices[k] = camera, point
+        observations[k] = _numbers(path, number, fields[2:])
+    size = 9 * n + 3 * p
+    parameters: list[float] = []
+    for number, text in lines:
+        if len(parameters) >= size:
+            raise ValueError(f"{_where(path, number)}: more than the {size} parameters 9 n + 3 p")
+        parameters += _numbers(path, number, text.split())
+    if len(parameters) != size:
+        raise ValueError(
+            f"{_where(path, number)}: {len(parameters)} parameters, expected 9 n + 3 p = {size}"
+        )
+    values = np.asarray(parameters, np.float64)
+    return BALProblem(
+        cameras=values[: 9 * n].reshape(n, 9),
+        points=values[9 * n :].reshape(p, 3),
+        camera_index=indices[:, 0].copy(),
+        point_index=indices[:, 1].copy(),
+        observations=observations,
+    )
+
+
+def write_bal(path: str | os.PathLike, problem: BALProblem) -> None:
+    """Writes a `BALProblem` in BAL's layout (parameters one per line), floats in `repr`
+    precision; a name ending in `.bz2` is compressed."""
+    cameras = np.asarray(problem.cameras, np.float64).reshape(-1, 9)
+    points = np.asarray(problem.points, np.float64).reshape(-1, 3)
+    rows = np.stack([problem.camera_index, problem.point_index], -1).astype(np.int64)
+    uv = np.asarray(problem.observations, np.float64).reshape(len(rows), 2)
+    lines = [f"{len(cameras)} {len(points)} {len(rows)}"]
+    lines += [
+        f"{c} {q} {_text(x)} {_text(y)}" for (c, q), (x, y) in zip(rows.tolist(), uv.tolist())
+    ]
+    lines += [_text(x) for x in np.concatenate([cameras.ravel(), points.ravel()]).tolist()]
+    text = "\n".join(lines) + "\n"
+    if os.fspath(path).endswith(".bz2"):
+        with bz2.open(path, "wt", encoding="utf-8") as f:
+            f.write(text)
+    else:
+        with open(path, "w", encoding="utf-8") as f:
+            f.write(text)
 
 
 # --- Pose graphs: g2o (`VERTEX_SE3:QUAT`, `EDGE_SE3:QUAT`) and TORO / GTSAM 3D (`VERTEX3`,

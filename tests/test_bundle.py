@@ -10,6 +10,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 from _colmap import ceres_adjust, synthetic_model
+from scipy.optimize import least_squares
 from scipy.spatial.transform import Rotation
 
 from jaxframes import io, lsq
@@ -107,6 +108,15 @@ def test_reprojection_equals_opencv():
         np.testing.assert_allclose(r[k], expected.reshape(2) - uv[k], atol=1e-9)
 
 
+def _bal_numpy(cameras, X, uv):
+    """BAL's residuals in NumPy and SciPy, one per row of the arguments."""
+    P = Rotation.from_rotvec(cameras[:, :3]).apply(X) + cameras[:, 3:6]
+    p = -P[:, :2] / P[:, 2:]
+    n2 = np.sum(p * p, axis=1, keepdims=True)
+    scale = cameras[:, 6:7] * (1 + cameras[:, 7:8] * n2 + cameras[:, 8:9] * n2**2)
+    return scale * p - uv
+
+
 def test_bal_camera_equals_numpy():
     rng = np.random.default_rng(1)
     m = 16
@@ -117,11 +127,46 @@ def test_bal_camera_equals_numpy():
     uv = rng.normal(size=(m, 2))
     f = lsq.bal_reprojection("cameras", "points", np.arange(m), np.arange(m), uv)
     r = jax.vmap(f.residual)(jnp.asarray(cameras), jnp.asarray(X), f.data)
-    P = Rotation.from_rotvec(cameras[:, :3]).apply(X) + cameras[:, 3:6]
-    p = -P[:, :2] / P[:, 2:]
-    n2 = np.sum(p * p, axis=1, keepdims=True)
-    scale = cameras[:, 6:7] * (1 + cameras[:, 7:8] * n2 + cameras[:, 8:9] * n2**2)
-    np.testing.assert_allclose(r, scale * p - uv, rtol=1e-12, atol=1e-9)
+    np.testing.assert_allclose(r, _bal_numpy(cameras, X, uv), rtol=1e-12, atol=1e-9)
+
+
+def test_bal_file_solves_to_scipys_optimum(tmp_path):
+    rng = np.random.default_rng(2)
+    n, p = 4, 25
+    cameras = np.concatenate(
+        [rng.normal(size=(n, 3)) * 0.1, rng.normal(size=(n, 3)) * 0.3 + [0, 0, -6]], 1
+    )
+    cameras = np.concatenate([cameras, [[500.0, -0.05, 0.01]] * n], 1)
+    X = rng.uniform(-1, 1, size=(p, 3))
+    camera_index, point_index = (a.ravel() for a in np.meshgrid(np.arange(n), np.arange(p)))
+    uv = _bal_numpy(cameras[camera_index], X[point_index], 0) + rng.normal(size=(n * p, 2))
+    start = io.BALProblem(
+        cameras + rng.normal(size=cameras.shape) * ([0.01] * 3 + [0.05] * 3 + [5, 0.01, 0.001]),
+        X + rng.normal(size=X.shape) * 0.05,
+        camera_index,
+        point_index,
+        uv,
+    )
+    io.write_bal(tmp_path / "problem.txt", start)
+    bal = io.read_bal(tmp_path / "problem.txt")
+    factors = [
+        lsq.bal_reprojection(
+            "cameras", "points", bal.camera_index, bal.point_index, bal.observations
+        )
+    ]
+    values = {"cameras": bal.cameras, "points": bal.points}
+    result = lsq.solve(values, factors, eliminate="points", cost_tolerance=1e-15)
+    assert bool(result.ok)
+
+    def residuals(x):
+        c, q = x[: 9 * n].reshape(n, 9), x[9 * n :].reshape(p, 3)
+        return _bal_numpy(c[bal.camera_index], q[bal.point_index], bal.observations).ravel()
+
+    x0 = np.concatenate([bal.cameras.ravel(), bal.points.ravel()])
+    scipy = least_squares(residuals, x0, method="lm", xtol=1e-15, ftol=1e-15, gtol=1e-15)
+    # The optimum is a 7-dimensional family (a similarity of the scene); its cost is unique.
+    np.testing.assert_allclose(float(result.cost), scipy.cost, rtol=1e-9)
+    assert float(result.cost) < 0.5 * np.sum(residuals(x0) ** 2) / 10
 
 
 def test_bundle_adjustment_rejects_bad_input(small_model):

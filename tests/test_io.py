@@ -179,6 +179,40 @@ def test_colmap_points3D_reads_the_documented_layout(tmp_path):
     assert last.image_ids.shape == (0,) and last.point2D_idxs.dtype == np.int64
 
 
+BAL = (
+    """2 3 4
+0 0 -385.989990234375 387.1199951171875
+1 0 -38.43 492.1
+1 1 10.5 -3.25
+0 2 1e-3 2
+"""
+    + "\n".join(str(0.5 * k - 3) for k in range(27))
+    + "\n"
+)
+
+
+@pytest.mark.parametrize("suffix", ("", ".bz2"))
+def test_bal_reads_its_layout_and_round_trips(tmp_path, suffix):
+    import bz2
+
+    path = tmp_path / f"problem.txt{suffix}"
+    path.write_bytes(bz2.compress(BAL.encode()) if suffix else BAL.encode())
+    problem = io.read_bal(path)
+    assert problem.cameras.shape == (2, 9) and problem.points.shape == (3, 3)
+    np.testing.assert_array_equal(problem.cameras[1], [0.5 * k - 3 for k in range(9, 18)])
+    np.testing.assert_array_equal(problem.points[2], [0.5 * k - 3 for k in range(24, 27)])
+    assert problem.camera_index.tolist() == [0, 1, 1, 0]
+    assert problem.point_index.tolist() == [0, 0, 1, 2]
+    np.testing.assert_array_equal(problem.observations[0], [-385.989990234375, 387.1199951171875])
+    first, second = tmp_path / f"1.txt{suffix}", tmp_path / f"2.txt{suffix}"
+    io.write_bal(first, problem)
+    io.write_bal(second, io.read_bal(first))
+    assert first.read_bytes() == second.read_bytes()
+    again = io.read_bal(first)
+    for name in ("cameras", "points", "camera_index", "point_index", "observations"):
+        np.testing.assert_array_equal(getattr(again, name), getattr(problem, name))
+
+
 def test_colmap_text_model_reads_the_documented_layout(tmp_path):
     (tmp_path / "cameras.txt").write_text(COLMAP_CAMERAS)
     (tmp_path / "images.txt").write_text(COLMAP_IMAGES)
@@ -315,6 +349,14 @@ POSE = "1 1 0 0 0 0 0 0 1 a.png\n"
         (io.read_colmap_images, POSE, r"f:1: image 1 has no keypoint line"),
         (io.read_colmap_images, POSE.replace("1 1", "1 0", 1) + "\n", r"f:1: the quaternion ha"),
         (io.read_colmap_images, (POSE + "\n") * 2, r"f:3: IMAGE_ID 1 appears twice"),
+        (io.read_bal, "2 3\n", r"f:1: expected the header n p m"),
+        (io.read_bal, "1 1 x\n", r"f:1: the header's n p m must be an integer"),
+        (io.read_bal, "1 1 2\n0 0 1 2\n", r"f:2: the file ends after 1 of 2 observations"),
+        (io.read_bal, "1 1 1\n0 0 1\n", r"f:2: expected camera point x y"),
+        (io.read_bal, "1 1 1\n0 1 1 2\n", r"f:2: camera 0 / point 1 outside the 1 cameras"),
+        (io.read_bal, "1 1 1\n0 0 1 z\n", r"f:2: not a number: 'z'"),
+        (io.read_bal, "1 1 1\n0 0 1 2\n" + "1\n" * 11, r"f:13: 11 parameters, expected 9 n"),
+        (io.read_bal, "1 1 1\n0 0 1 2\n" + "1\n" * 13, r"f:15: more than the 12 parameters"),
         (io.read_colmap_points3D, "1 0 0 0 1 2 3\n", r"f:1: expected POINT3D_ID X Y Z R G B"),
         (io.read_colmap_points3D, "1 0 0 z 1 2 3 0\n", r"f:1: X Y Z: not a number: 'z'"),
         (io.read_colmap_points3D, "1 0 0 0 1 2 256 0\n", r"f:1: R G B must be in 0-255"),

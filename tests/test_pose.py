@@ -928,7 +928,8 @@ def test_align_gradients():
         T, s = pose.align(src, dst, weights=w, with_scale=True)
         return jnp.einsum("ij,...ij->...", W, T[..., :3, :]) + s
 
-    grads = jax.jit(jax.grad(f, argnums=(0, 1, 2)))(src, dst, w)
+    gradient = jax.jit(jax.grad(f, argnums=(0, 1, 2)))
+    grads = gradient(src, dst, w)
     assert_finite(grads)
     # Central differences, all perturbed problems in one batched call.
     h = 1e-6
@@ -949,7 +950,7 @@ def test_align_gradients():
     # Symmetric configurations (repeated singular values of the covariance, e.g. dst = src
     # with isotropic spread) still have finite gradients.
     cube = np.array([[1.0, 0, 0], [-1, 0, 0], [0, 1, 0], [0, -1, 0], [0, 0, 1], [0, 0, -1]])
-    assert_finite(jax.grad(f, argnums=(0, 1, 2))(cube, cube, np.ones(6)), "symmetric")
+    assert_finite(gradient(cube, cube, np.ones(6)), "symmetric")
 
 
 # ----------------------------------------------------------------------------------------------
