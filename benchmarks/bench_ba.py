@@ -37,6 +37,7 @@ import pycolmap  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 from _colmap import ceres_adjust, synthetic_model  # noqa: E402
+from _memory import solve_memory  # noqa: E402
 
 import jaxframes as jf  # noqa: E402
 from jaxframes import io, lsq  # noqa: E402
@@ -84,6 +85,7 @@ def _jaxframes(directory: Path, refine: bool, method: str, repeats: int) -> dict
             )
         )
 
+    memory = solve_memory(problem.values, problem.factors, fixed=fixed, eliminate="points")
     start = time.perf_counter()
     result = run()
     first = time.perf_counter() - start
@@ -99,6 +101,7 @@ def _jaxframes(directory: Path, refine: bool, method: str, repeats: int) -> dict
         "cost": float(result.cost),
         "iterations": int(result.iterations),
         "status": jf.pose.Status(int(result.status)).name,
+        **memory,
     }
 
 
@@ -151,6 +154,15 @@ def main() -> None:
             f"| {r['intrinsics']} | {r['who']} | {r['s']:.3f} | {first} | {r['cost']:.10g} | "
             f"{r['gap']:.1e} | {r['iterations']} |"
         )
+    print("\n| intrinsics | optimiser | Jacobian MB | XLA arguments + outputs + temporaries MB |")
+    print("| --- | --- | ---: | ---: |")
+    for r in rows:
+        if "temp_bytes" in r:
+            total = r["argument_bytes"] + r["output_bytes"] + r["temp_bytes"]
+            print(
+                f"| {r['intrinsics']} | {r['who']} | {r['jacobian_bytes'] / 1e6:.1f} | "
+                f"{total / 1e6:.1f} |"
+            )
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / "ba.json").write_text(json.dumps(rows, indent=1))
 

@@ -5,6 +5,7 @@ Usage:
     python benchmarks/bench_lsq.py --files pose3example-grid.txt sphere2500.txt
     python benchmarks/bench_lsq.py --batch 256 --poses 100   # many small graphs in one call
     python benchmarks/bench_lsq.py --parts              # the sparse Cholesky's parts
+    python benchmarks/bench_lsq.py --memory             # XLA's memory against the Jacobian's
 
 GTSAM reads the file with its own loader (`gtsam.readG2o(path, is3D=True)`), jaxframes with
 `io.read_g2o` / `io.read_toro3d`; the initial poses chain the odometry edges i -> i + 1 when the
@@ -33,6 +34,7 @@ import numpy as np
 jax.config.update("jax_enable_x64", True)
 
 import gtsam  # noqa: E402
+from _memory import solve_memory  # noqa: E402
 
 import jaxframes as jf  # noqa: E402
 from jaxframes import lsq  # noqa: E402
@@ -336,6 +338,9 @@ def main() -> None:
     parser.add_argument(
         "--parts", action="store_true", help="time the sparse Cholesky's parts on --files"
     )
+    parser.add_argument(
+        "--memory", action="store_true", help="XLA's memory of the solve on --files"
+    )
     parser.add_argument("--out", type=Path, default=Path("benchmarks/results"))
     args = parser.parse_args()
     print(
@@ -349,6 +354,17 @@ def main() -> None:
     if args.parts:
         for name in args.files:
             bench_parts(name, args.repeats)
+        return
+    if args.memory:
+        for name in args.files:
+            _, _, _, T0, factors = _problem(name)
+            for method in args.methods:
+                memory = solve_memory({"poses": T0}, factors, method=method)
+                total = sum(v for k, v in memory.items() if k != "jacobian_bytes")
+                print(
+                    f"{name} {method}: Jacobian {memory['jacobian_bytes'] / 1e6:.1f} MB, XLA "
+                    f"arguments + outputs + temporaries {total / 1e6:.1f} MB ({memory})"
+                )
         return
     rows = []
     if args.batch:
