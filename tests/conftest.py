@@ -38,6 +38,7 @@ SLOW_FIRST = (
     "test_pose.py",
     "test_se3.py",
     "test_lsq.py",
+    "test_bundle.py",
     "test_xla_cpu.py",
     "test_so3.py",
     "test_trajectory.py",
