@@ -2,9 +2,15 @@
 
 from __future__ import annotations
 
+import sys
+from pathlib import Path
+
 import jax
 
-from jaxframes import _lsq, lsq
+from jaxframes import _lsq
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+from _compiled import compiled_solve  # noqa: E402
 
 
 def solve_memory(values, factors, **options) -> dict:
@@ -12,19 +18,7 @@ def solve_memory(values, factors, **options) -> dict:
     (arguments, outputs and temporaries, bytes) and the bytes of the problem's Jacobian
     (residual rows x the tangent columns each factor reads, in the values' dtype). The program
     is compiled for one iteration: the iteration limit sizes only the cost history."""
-    captured = {}
-    original = _lsq._solve
-
-    def spy(*args):
-        captured["args"] = args
-        return original(*args)
-
-    _lsq._solve = spy
-    try:
-        lsq.solve(values, factors, max_iterations=1, **options)
-    finally:
-        _lsq._solve = original
-    analysis = original.lower(*captured["args"]).compile().memory_analysis()
+    analysis = compiled_solve(values, factors, max_iterations=1, **options).memory_analysis()
     layout = _lsq._layout({name: jax.numpy.asarray(v) for name, v in values.items()})
     dims = dict(zip(layout.names, layout.dims, strict=True))
     itemsize = jax.numpy.asarray(next(iter(values.values()))).dtype.itemsize

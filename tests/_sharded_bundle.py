@@ -27,7 +27,9 @@ from jax.sharding import Mesh, NamedSharding, PartitionSpec  # noqa: E402
 
 jax.config.update("jax_enable_x64", True)
 
-from jaxframes import _lsq, io, lsq  # noqa: E402
+from _compiled import compiled_solve  # noqa: E402
+
+from jaxframes import io, lsq  # noqa: E402
 
 
 def main(directory: Path) -> None:
@@ -45,19 +47,8 @@ def main(directory: Path) -> None:
     (f,) = problem.factors
     sharded = dataclasses.replace(f, data=jax.device_put(f.data, rows))
     values = dict(problem.values, points=jax.device_put(problem.values["points"], rows))
-    captured = {}
-    original = _lsq._solve
-
-    def spy(*args):
-        captured["args"] = args
-        return original(*args)
-
-    _lsq._solve = spy
-    try:
-        result = lsq.solve(values, (sharded,), fixed=fixed, eliminate="points")
-    finally:
-        _lsq._solve = original
-    program = original.lower(*captured["args"]).compile().as_text()
+    result = lsq.solve(values, (sharded,), fixed=fixed, eliminate="points")
+    program = compiled_solve(values, (sharded,), fixed=fixed, eliminate="points").as_text()
     collectives = collections.Counter(
         re.findall(r"\b(all-reduce|all-gather|reduce-scatter|all-to-all)\(", program)
     )
