@@ -1169,6 +1169,27 @@ def _check_eliminate(eliminate: str | None, layout: _Layout, factors: Sequence[F
         )
 
 
+def _check_read(factors: Sequence[Factor], fixed: Mapping[str, jax.Array]) -> None:
+    """Raises ValueError for a free variable that no factor reads (it has no optimum), where
+    the indices and the fixed masks are concrete."""
+    if not all(_concrete(i) for f in factors for i in f.indices):
+        return
+    for name, m in fixed.items():
+        if not _concrete(m):
+            continue
+        read = np.zeros(m.shape, bool)
+        for f in factors:
+            for group, i in zip(f.variables, f.indices, strict=True):
+                if group == name:
+                    read[np.asarray(i)] = True
+        unread = ~read & ~np.asarray(m)
+        if unread.any():
+            raise ValueError(
+                f"values[{name!r}][{int(np.argmax(unread))}] is read by no factor and not fixed "
+                f"({int(unread.sum())} such rows): it has no optimum; fix it or drop it"
+            )
+
+
 def _free(layout: _Layout, fixed, values) -> jax.Array:
     """(size,) one for each free unknown, zero for the fixed ones."""
     return jnp.concatenate(
@@ -1235,8 +1256,8 @@ def solve(
       zero with respect to the start. They assume the solve converged to a minimum (`ok`).
 
     Raises:
-      ValueError: for a factor reading an unknown variable group or rows out of range, bad
-        shapes, or an unknown linear solver.
+      ValueError: for a factor reading an unknown variable group or rows out of range, a free
+        variable no factor reads, bad shapes, or an unknown linear solver.
     """
     if method not in METHODS:
         raise ValueError(f"method must be one of {METHODS}, got {method!r}")
@@ -1267,6 +1288,7 @@ def solve(
                 f"fixed[{name!r}] must be a ({v.shape[0]},) bool array, got {m.dtype}{m.shape}"
             )
         mask[name] = m
+    _check_read(factors, mask)
     if eliminate is not None and linear_solver not in ("auto", "schur"):
         raise ValueError(f"eliminate= is for linear_solver='schur', not {linear_solver!r}")
     if eliminate is not None or linear_solver == "schur":

@@ -183,8 +183,9 @@ def test_bundle_adjustment_rejects_bad_input(small_model):
     with pytest.raises(ValueError, match=r"factors\[1\] reads 2 variables of 'points'"):
         lsq.solve(values, (*factors, pair), eliminate="points")
     many = {"poses": np.tile(np.eye(4), (1700, 1, 1)), "points": values["points"]}
+    unread = {"poses": np.arange(1700) >= len(values["poses"])}
     with pytest.raises(ValueError, match=r"reduced system \(10200 unknowns\).*use 'pcg'"):
-        lsq.solve(many, factors, eliminate="points")
+        lsq.solve(many, factors, fixed=unread, eliminate="points")
     # Gradients factorise the sparse Hessian, which "schur" does not analyse.
     with pytest.raises(ValueError, match=r"linear_solver='schur' does not analyse"):
         jax.grad(

@@ -163,6 +163,12 @@ def test_solve_rejects_bad_input():
         lsq.solve({"poses": T}, [f], method="gauss-newton")
     with pytest.raises(ValueError, match="factors must not be empty"):
         lsq.solve({"poses": T}, [])
+    # A pose no edge reaches (a vertex without edges) has no optimum unless it is fixed.
+    alone = np.concatenate([T, T[:1]])
+    with pytest.raises(ValueError, match=r"values\['poses'\]\[4\] is read by no factor"):
+        lsq.solve({"poses": alone}, [f])
+    with pytest.raises(ValueError, match=r"values\['points'\]\[0\] is read by no factor"):
+        lsq.solve({"poses": T, "points": np.zeros((2, 3))}, [f])
 
 
 def test_chain_odometry():
