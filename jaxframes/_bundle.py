@@ -43,7 +43,8 @@ class ColmapProblem:
         and, when intrinsics are refined, `"intrinsics": (c, q)` the refined parameters of
         each camera; float64 NumPy.
       factors: the reprojection factors, one group.
-      image_ids, point3D_ids, camera_ids: the COLMAP ids of the rows of the variables.
+      image_ids, point3D_ids, camera_ids: the COLMAP ids of the rows of the variables (the
+        points that some keypoint observes).
       refined: the names of the refined camera parameters (COLMAP's order), () for none.
       cameras, images, points3D: the model it was built from.
     """
@@ -70,10 +71,9 @@ class ColmapProblem:
             for k, i in enumerate(self.image_ids.tolist())
         }
         X = np.asarray(values["points"], np.float64)
-        points3D = {
-            i: dataclasses.replace(self.points3D[i], xyz=X[k].copy())
-            for k, i in enumerate(self.point3D_ids.tolist())
-        }
+        points3D = dict(self.points3D)
+        for k, i in enumerate(self.point3D_ids.tolist()):
+            points3D[i] = dataclasses.replace(points3D[i], xyz=X[k].copy())
         cameras = dict(self.cameras)
         if self.refined:
             theta = np.asarray(values["intrinsics"], np.float64)
@@ -130,7 +130,10 @@ def colmap_problem(
                 f"supported: {', '.join(_COLMAP_OPENCV_MODELS)}"
             )
     image_ids = np.array(list(images), np.int64)
-    point3D_ids = np.array(list(points3D), np.int64)
+    # Points no keypoint observes have no optimum: they stay out (and as they are in
+    # `to_colmap`).
+    observed = {i for image in images.values() for i in image.point3D_ids.tolist()}
+    point3D_ids = np.array([i for i in points3D if i in observed], np.int64)
     camera_ids = np.array(list(cameras), np.int64)
     point_row = {i: k for k, i in enumerate(point3D_ids.tolist())}
     camera_row = {i: k for k, i in enumerate(camera_ids.tolist())}
@@ -163,7 +166,7 @@ def colmap_problem(
     q = np.array([image.qvec for image in images.values()], np.float64).reshape(-1, 4)
     t = np.array([image.tvec for image in images.values()], np.float64).reshape(-1, 3)
     T = _host.assemble(_host.quaternion_to_matrix(q), t)
-    X = np.array([p.xyz for p in points3D.values()], np.float64).reshape(-1, 3)
+    X = np.array([points3D[i].xyz for i in point3D_ids.tolist()], np.float64).reshape(-1, 3)
     values = {"poses": T, "points": X}
     refined: tuple[int, ...] = ()
     if not refine_intrinsics:

@@ -200,6 +200,11 @@ def test_bundle_adjustment_rejects_bad_input(small_model):
         lsq.reprojection("poses", "points", [0], [0], np.zeros((1, 2)), np.eye(4))
     with pytest.raises(ValueError, match=r"distortion must have shape \(k,\) or \(1, k\)"):
         lsq.reprojection("poses", "points", [0], [0], np.zeros((1, 2)), np.eye(3), np.zeros(3))
+    # A point no keypoint observes stays out of the problem, and as it was in the model.
+    lonely = io.ColmapPoint3D(10**6, np.ones(3), np.zeros(3, np.int64), 0.0, *[np.zeros(0)] * 2)
+    more = lsq.colmap_problem(cameras, images, {**points3D, lonely.point3D_id: lonely})
+    np.testing.assert_array_equal(more.point3D_ids, problem.point3D_ids)
+    assert more.to_colmap(more.values)[2][lonely.point3D_id] is lonely
     # The model's own consistency.
     first = next(iter(points3D.values()))
     wrong = dict(points3D)
