@@ -224,3 +224,40 @@ def test_bundle_adjustment_rejects_bad_input(small_model):
     pinhole[camera.camera_id] = io.ColmapCamera(camera.camera_id, "PINHOLE", 640, 480, np.ones(4))
     with pytest.raises(ValueError, match=r"share one model, got \['PINHOLE', 'SIMPLE_RADIAL'\]"):
         lsq.colmap_problem(pinhole, images, points3D, refine_intrinsics=True)
+
+
+def test_gradients_of_a_bundle_adjustment_equal_central_differences(small_model):
+    """`jax.grad` of a loss of the optimised points and poses with respect to the keypoints
+    and the cameras' intrinsic matrices (implicit differentiation with the sparse Cholesky;
+    two poses fixed) equals central differences of re-solved problems along random
+    directions, relative to |gradient| |direction|."""
+    problem = lsq.colmap_problem(*small_model)
+    (f,) = problem.factors
+    uv, K, distortion = f.data
+    fixed = _fixed(problem)
+    rng = np.random.default_rng(5)
+    W_points = rng.normal(size=problem.values["points"].shape)
+    W_poses = rng.normal(size=problem.values["poses"].shape)
+    tight = dict(cost_tolerance=1e-15, step_tolerance=1e-14, gradient_tolerance=1e-14)
+
+    def objective(uv_, K_):
+        g = lsq.reprojection("poses", "points", *f.indices, uv_, K_, distortion)
+        result = lsq.solve(problem.values, [g], fixed=fixed, linear_solver="cholesky", **tight)
+        values = result.values
+        return jnp.sum(W_points * values["points"]) + jnp.sum(W_poses * values["poses"])
+
+    gradient = jax.jit(jax.grad(objective, argnums=(0, 1)))
+    value = jax.jit(objective)
+    grad_uv, grad_K = gradient(uv, K)
+    assert np.all(np.isfinite(grad_uv)) and np.all(np.isfinite(grad_K))
+    h = 1e-4
+    d_uv = rng.normal(size=uv.shape)
+    d_K = np.zeros(K.shape)
+    d_K[:, [0, 1, 0, 1], [0, 1, 2, 2]] = rng.normal(size=(4,)) * [10, 10, 1, 1]  # f, c
+    for grad, direction, at in ((grad_uv, d_uv, 0), (grad_K, d_K, 1)):
+        args = [[uv, K], [uv, K]]
+        args[0][at] = args[0][at] + h * direction
+        args[1][at] = args[1][at] - h * direction
+        by_differences = (value(*args[0]) - value(*args[1])) / (2 * h)
+        error = abs(np.sum(np.asarray(grad) * direction) - by_differences)
+        assert error <= 1e-5 * np.linalg.norm(grad) * np.linalg.norm(direction), (at, error)
