@@ -12,7 +12,9 @@ adjusts pycolmap's own copy. Both hold the poses of the first two images fixed a
 other poses and the points, with the cameras' focal length and distortion fixed or refined
 (`--intrinsics`); Ceres runs COLMAP's default adjuster (`create_default_bundle_adjuster`, its
 automatic choice of linear solver and all threads) with tolerances tightened as in the tests,
-jaxframes `lsq.solve(..., eliminate="points")` (float64, its own jit), timed warm after a first
+jaxframes `lsq.solve(..., eliminate="points")` with each `--solvers` ("schur": the reduced
+system dense; "schur_pcg": conjugate gradients on it, implicit) and `--methods` (float64, its
+own jit), timed warm after a first
 call (compile reported separately). Ceres' time is its `solve()`; building its problem
 (`create_default_bundle_adjuster`) is reported apart. Both costs are 1/2 sum |r|^2 in pixels;
 "gap" is the relative excess over the lower. One process, best of `--repeats`.
@@ -62,7 +64,7 @@ def _ceres(directory: Path, refine: bool, repeats: int) -> dict:
     return {"who": "pycolmap Ceres", **best}
 
 
-def _jaxframes(directory: Path, refine: bool, method: str, repeats: int) -> dict:
+def _jaxframes(directory: Path, refine: bool, method: str, solver: str, repeats: int) -> dict:
     model = (
         io.read_colmap_cameras(directory / "cameras.txt"),
         io.read_colmap_images(directory / "images.txt"),
@@ -76,8 +78,7 @@ def _jaxframes(directory: Path, refine: bool, method: str, repeats: int) -> dict
             lsq.solve(
                 problem.values,
                 problem.factors,
-                fixed=fixed,
-                eliminate="points",
+                **options,
                 method=method,
                 max_iterations=200,
                 cost_tolerance=1e-14,
@@ -85,7 +86,8 @@ def _jaxframes(directory: Path, refine: bool, method: str, repeats: int) -> dict
             )
         )
 
-    memory = solve_memory(problem.values, problem.factors, fixed=fixed, eliminate="points")
+    options = dict(fixed=fixed, eliminate="points", linear_solver=solver)
+    memory = solve_memory(problem.values, problem.factors, **options)
     start = time.perf_counter()
     result = run()
     first = time.perf_counter() - start
@@ -95,11 +97,12 @@ def _jaxframes(directory: Path, refine: bool, method: str, repeats: int) -> dict
         result = run()
         times.append(time.perf_counter() - start)
     return {
-        "who": f"jaxframes lsq {method} (schur)",
+        "who": f"jaxframes lsq {method} ({solver})",
         "s": min(times),
         "first_call_s": first,
         "cost": float(result.cost),
         "iterations": int(result.iterations),
+        "cg": int(result.linear_iterations),
         "status": jf.pose.Status(int(result.status)).name,
         **memory,
     }
@@ -111,6 +114,7 @@ def main() -> None:
     parser.add_argument("--points", type=int, default=2000)
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--methods", nargs="*", default=["lm", "dogleg"])
+    parser.add_argument("--solvers", nargs="*", default=["schur", "schur_pcg"])
     parser.add_argument(
         "--intrinsics", nargs="*", default=["fixed", "refined"], choices=["fixed", "refined"]
     )
@@ -134,8 +138,8 @@ def main() -> None:
         for intrinsics in args.intrinsics:
             refine = intrinsics == "refined"
             case = []
-            for method in args.methods:
-                case.append(_jaxframes(directory, refine, method, args.repeats))
+            for method, solver in [(m, s) for m in args.methods for s in args.solvers]:
+                case.append(_jaxframes(directory, refine, method, solver, args.repeats))
                 print(case[-1], flush=True)
             case.append(_ceres(directory, refine, args.repeats))
             print(case[-1], flush=True)
@@ -145,14 +149,14 @@ def main() -> None:
             rows += case
     print(
         f"\n{args.images} images, {args.points} points, {observations} observations\n"
-        "| intrinsics | optimiser | s (warm) | first call s | final cost | gap | iterations |\n"
-        "| --- | --- | ---: | ---: | ---: | ---: | ---: |"
+        "| intrinsics | optimiser | s (warm) | first call s | final cost | gap | iterations | "
+        "CG iterations |\n| --- | --- | ---: | ---: | ---: | ---: | ---: | ---: |"
     )
     for r in rows:
         first = f"{r['first_call_s']:.2f}" if "first_call_s" in r else "-"
         print(
             f"| {r['intrinsics']} | {r['who']} | {r['s']:.3f} | {first} | {r['cost']:.10g} | "
-            f"{r['gap']:.1e} | {r['iterations']} |"
+            f"{r['gap']:.1e} | {r['iterations']} | {r.get('cg', '-')} |"
         )
     print("\n| intrinsics | optimiser | Jacobian MB | XLA arguments + outputs + temporaries MB |")
     print("| --- | --- | ---: | ---: |")

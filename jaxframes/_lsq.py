@@ -50,7 +50,7 @@ __all__ = [
 
 #: Variable kinds and their tangent dimension (None: the vector's own length).
 KINDS = {"se3": 6, "so3": 3, "euclidean": None}
-LINEAR_SOLVERS = ("auto", "cholesky", "pcg", "schur")
+LINEAR_SOLVERS = ("auto", "cholesky", "pcg", "schur", "schur_pcg")
 METHODS = ("lm", "dogleg")
 # "auto" factorises while the fronts of the sparse Cholesky factorisation take at most this
 # many entries.
@@ -120,7 +120,8 @@ class Result:
       ok: whether the result is usable: a `CONVERGED_*` status.
       status: int32 `pose.Status` code.
       gradient_norm: the largest entry of the final gradient (in the tangent space).
-      linear_iterations: int32 conjugate-gradient iterations in all (0 for "cholesky").
+      linear_iterations: int32 conjugate-gradient iterations in all (0 for "cholesky" and
+        "schur").
     """
 
     values: dict[str, jax.Array]
@@ -733,32 +734,36 @@ def _solve_schur(blocks, layout: _Layout, g, damping, free, eliminate: str):
     return x, jnp.all(jnp.isfinite(x)), jnp.int32(0)
 
 
-def _solve_pcg(blocks, layout, g, damping, free, tolerance, max_iterations):
-    # Block-Jacobi preconditioner: the inverse of each variable's damped diagonal block.
+def _block_jacobi(blocks, layout: _Layout, g, damping, free):
+    """`(scaling, inverses)`: the damping `scaling` (size,) of the damped system
+    `J^T J + diag(scaling)`, and per variable group the (n, d, d) inverses of its damped
+    diagonal blocks."""
     diagonal_blocks = _diagonal_blocks(blocks, layout, g.dtype)
     diagonal = jnp.concatenate(
         [jnp.diagonal(diagonal_blocks[n], axis1=1, axis2=2).reshape(-1) for n in layout.names]
     )
     scaling = _scaling(diagonal, damping) + (1 - free)
     damped = layout.split(scaling)
-    inverses = [
-        jnp.linalg.inv(diagonal_blocks[name] + jax.vmap(jnp.diag)(damped[name]))
+    inverses = {
+        name: jnp.linalg.inv(diagonal_blocks[name] + jax.vmap(jnp.diag)(damped[name]))
         for name in layout.names
-    ]
+    }
+    return scaling, inverses
 
-    def precondition(r):
-        parts = layout.split(r)
-        return jnp.concatenate(
-            [
-                jnp.einsum("nde,ne->nd", M, parts[name]).reshape(-1)
-                for name, M in zip(layout.names, inverses, strict=True)
-            ]
-        )
 
-    def product(x):
-        return _normal_product(blocks, x) + scaling * x
+def _apply_blocks(inverses: Sequence[jax.Array], x: jax.Array) -> jax.Array:
+    """The block-diagonal matrix of the (n, d, d) `inverses`, in order, times x."""
+    out, start = [], 0
+    for M in inverses:
+        n, d, _ = M.shape
+        out.append(jnp.einsum("nde,ne->nd", M, x[start : start + n * d].reshape(n, d)).ravel())
+        start += n * d
+    return jnp.concatenate(out)
 
-    b = -g
+
+def _conjugate_gradients(product, precondition, b, tolerance, max_iterations):
+    """`(x, iterations)`: preconditioned conjugate gradients for `product(x) = b`, stopped at a
+    residual of `tolerance |b|`."""
     b_norm = jnp.sqrt(jnp.dot(b, b))
     z = precondition(b)
     init = (jnp.zeros_like(b), b, z, z, jnp.dot(b, z), jnp.int32(0))
@@ -779,6 +784,65 @@ def _solve_pcg(blocks, layout, g, damping, free, tolerance, max_iterations):
         return x, r, z, p, rz_new, k + 1
 
     x, _, _, _, _, k = jax.lax.while_loop(cond, body, init)
+    return x, k
+
+
+def _solve_pcg(blocks, layout, g, damping, free, tolerance, max_iterations):
+    """The damped system by conjugate gradients, matrix-free, with a block-Jacobi
+    preconditioner (the inverse of each variable's damped diagonal block)."""
+    scaling, inverses = _block_jacobi(blocks, layout, g, damping, free)
+    x, k = _conjugate_gradients(
+        lambda x: _normal_product(blocks, x) + scaling * x,
+        lambda r: _apply_blocks([inverses[n] for n in layout.names], r),
+        -g,
+        tolerance,
+        max_iterations,
+    )
+    return x, jnp.all(jnp.isfinite(x)), k
+
+
+def _solve_schur_pcg(blocks, layout, g, damping, free, eliminate, tolerance, max_iterations):
+    """The damped system with group `eliminate` eliminated, the reduced system solved by
+    conjugate gradients without forming it (the implicit Schur complement; Agarwal et al.
+    2010, "Bundle adjustment in the large", sec. 4): with H the damped system,
+    `S x = (H [x, 0])_c - (H [0, V^-1 (H [x, 0])_p])_c`, two products with `J^T J` per
+    iteration, preconditioned by the inverses of the kept variables' damped diagonal blocks."""
+    scaling, inverses = _block_jacobi(blocks, layout, g, damping, free)
+    start = layout.offset(eliminate)
+    stop = (
+        start
+        + layout.counts[layout.names.index(eliminate)] * layout.dims[layout.names.index(eliminate)]
+    )
+
+    def H(x):
+        return _normal_product(blocks, x) + scaling * x
+
+    def full(x_c, x_p):
+        return jnp.concatenate([x_c[:start], x_p, x_c[start:]])
+
+    def parts(x):
+        return jnp.concatenate([x[:start], x[stop:]]), x[start:stop]
+
+    def V_inv(y):
+        return _apply_blocks([inverses[eliminate]], y)
+
+    zero_c, zero_p = (
+        jnp.zeros((layout.size - (stop - start),), g.dtype),
+        jnp.zeros_like(g[start:stop]),
+    )
+
+    def product(x_c):
+        y_c, y_p = parts(H(full(x_c, zero_p)))
+        return y_c - parts(H(full(zero_c, V_inv(y_p))))[0]
+
+    g_c, g_p = parts(g)
+    kept = [inverses[n] for n in layout.names if n != eliminate]
+    b = parts(H(full(zero_c, V_inv(g_p))))[0] - g_c
+    x_c, k = _conjugate_gradients(
+        product, lambda r: _apply_blocks(kept, r), b, tolerance, max_iterations
+    )
+    x_p = V_inv(-g_p - parts(H(full(x_c, zero_p)))[1])
+    x = full(x_c, x_p)
     return x, jnp.all(jnp.isfinite(x)), k
 
 
@@ -870,8 +934,19 @@ def _where(condition: jax.Array, a, b):
 
 def _damped_step(blocks, layout, g, damping, free, index, options: _Options):
     """`(x, solved, cg_iterations)`: `(J^T J + damping diag(J^T J)) x = -g`."""
-    if options.eliminate is not None:  # "schur"
-        return _solve_schur(blocks, layout, g, damping, free, options.eliminate)
+    if options.eliminate is not None:  # "schur" or "schur_pcg"
+        if options.linear_solver == "schur":
+            return _solve_schur(blocks, layout, g, damping, free, options.eliminate)
+        return _solve_schur_pcg(
+            blocks,
+            layout,
+            g,
+            damping,
+            free,
+            options.eliminate,
+            options.linear_tolerance,
+            options.max_linear_iterations,
+        )
     if options.pattern is not None:
         return _solve_cholesky(blocks, g, damping, free, index, options.pattern)
     return _solve_pcg(
@@ -1108,11 +1183,11 @@ def _implicit_fwd(optimum, factors, fixed, index, options):
 
 def _implicit_bwd(options: _Options, saved, cotangent):
     optimum, factors, fixed, index = saved
-    if options.linear_solver == "schur":
+    if options.eliminate is not None:
         raise ValueError(
             "gradients of lsq.solve factorise the Hessian with the sparse Cholesky; "
-            "linear_solver='schur' does not analyse its pattern: differentiate a solve with "
-            "linear_solver='cholesky' (or 'auto' without eliminate=)"
+            f"linear_solver={options.linear_solver!r} does not analyse its pattern: "
+            "differentiate a solve with linear_solver='cholesky' (or 'auto' without eliminate=)"
         )
     if options.adjoint is None:
         raise ValueError(
@@ -1145,11 +1220,15 @@ _implicit = jax.custom_vjp(_implicit_value, nondiff_argnums=(4,))
 _implicit.defvjp(_implicit_fwd, _implicit_bwd)
 
 
-def _check_eliminate(eliminate: str | None, layout: _Layout, factors: Sequence[Factor]) -> None:
-    """Raises ValueError unless "schur" can eliminate the group `eliminate`."""
+def _check_eliminate(
+    eliminate: str | None, linear_solver: str, layout: _Layout, factors: Sequence[Factor]
+) -> str:
+    """The Schur solver for `eliminate` ("schur" or "schur_pcg"; "auto" takes "schur" while
+    its dense systems fit), or ValueError unless the group can be eliminated."""
     if eliminate not in layout.names:
         raise ValueError(
-            f"linear_solver='schur' needs eliminate= one of {list(layout.names)}, got {eliminate!r}"
+            f"linear_solver={linear_solver!r} needs eliminate= one of {list(layout.names)}, got "
+            f"{eliminate!r}"
         )
     for k, f in enumerate(factors):
         if f.variables.count(eliminate) > 1:
@@ -1161,12 +1240,16 @@ def _check_eliminate(eliminate: str | None, layout: _Layout, factors: Sequence[F
     k = layout.names.index(eliminate)
     eliminated = layout.counts[k] * layout.dims[k]
     reduced = layout.size - eliminated
-    if reduced * (reduced + eliminated) > _SCHUR_LIMIT:
+    fits = reduced * (reduced + eliminated) <= _SCHUR_LIMIT
+    if linear_solver == "schur" and not fits:
         raise ValueError(
             f"linear_solver='schur' holds the reduced system ({reduced} unknowns) and its "
             f"coupling to the {eliminated} eliminated ones densely: {reduced} x "
-            f"{reduced + eliminated} entries exceed {_SCHUR_LIMIT:.0e}; use 'pcg'"
+            f"{reduced + eliminated} entries exceed {_SCHUR_LIMIT:.0e}; use 'schur_pcg'"
         )
+    if linear_solver == "auto":
+        return "schur" if fits else "schur_pcg"
+    return linear_solver
 
 
 def _check_read(factors: Sequence[Factor], fixed: Mapping[str, jax.Array]) -> None:
@@ -1232,12 +1315,15 @@ def solve(
         system after a nested-dissection ordering of the variables, analysed on the host once
         per call; exact), "pcg" (conjugate gradients with a block-Jacobi preconditioner,
         matrix-free) or "auto" (cholesky while its fronts take at most 1e8 entries and the
-        factors' indices are concrete, pcg otherwise), or "schur" (the variables of group
-        `eliminate` eliminated first, the reduced system factorised densely: bundle
-        adjustment's points; at most 1e8 entries in the reduced system and its coupling to
-        them).
-      eliminate: for "schur", the variable group to eliminate (no factor may read two of its
-        variables); "auto" with `eliminate` given is "schur".
+        factors' indices are concrete, pcg otherwise), or, with the variables of group
+        `eliminate` eliminated first (bundle adjustment's points), "schur" (the reduced
+        system formed and factorised densely; at most 1e8 entries in it and its coupling to
+        them) or "schur_pcg" (the reduced system solved by conjugate gradients without
+        forming it; memory linear in the observations, iterations bounded by
+        `max_linear_iterations`).
+      eliminate: for "schur" / "schur_pcg", the variable group to eliminate (no factor may
+        read two of its variables); "auto" with `eliminate` given is "schur" while it fits
+        its limit, "schur_pcg" beyond.
       max_iterations: the most iterations (accepted and rejected steps).
       step_tolerance: stop when `|step| <= step_tolerance (1 + |x|)`.
       cost_tolerance: stop when an accepted step decreases the cost by at most
@@ -1245,7 +1331,8 @@ def solve(
       gradient_tolerance: stop when the largest gradient entry is at most
         `gradient_tolerance (1 + cost)`.
       initial_damping: the first Marquardt damping.
-      linear_tolerance: conjugate gradients stop at a residual of `linear_tolerance |g|`.
+      linear_tolerance: conjugate gradients ("pcg", "schur_pcg") stop at a residual of
+        `linear_tolerance` times their right-hand side's norm.
       max_linear_iterations: the most conjugate-gradient iterations per step.
 
     Returns:
@@ -1289,11 +1376,13 @@ def solve(
             )
         mask[name] = m
     _check_read(factors, mask)
-    if eliminate is not None and linear_solver not in ("auto", "schur"):
-        raise ValueError(f"eliminate= is for linear_solver='schur', not {linear_solver!r}")
-    if eliminate is not None or linear_solver == "schur":
-        linear_solver = "schur"
-        _check_eliminate(eliminate, layout, factors)
+    schur = ("schur", "schur_pcg")
+    if eliminate is not None and linear_solver not in ("auto", *schur):
+        raise ValueError(
+            f"eliminate= is for linear_solver='schur' or 'schur_pcg', not {linear_solver!r}"
+        )
+    if eliminate is not None or linear_solver in schur:
+        linear_solver = _check_eliminate(eliminate, linear_solver, layout, factors)
     concrete = all(_concrete(i) for f in factors for i in f.indices)
     if linear_solver == "cholesky" and not concrete:
         raise ValueError(
@@ -1301,9 +1390,9 @@ def solve(
             "be concrete (NumPy arrays, or constants inside your jit), not traced"
         )
     # The pattern serves the cholesky solver and the gradients (which factorise the Hessian);
-    # "schur" needs neither (and refuses gradients).
+    # the Schur solvers need neither (and refuse gradients).
     try:
-        pattern = _pattern(layout, factors) if concrete and linear_solver != "schur" else None
+        pattern = _pattern(layout, factors) if concrete and linear_solver not in schur else None
     except OverflowError:
         if linear_solver == "cholesky":
             raise

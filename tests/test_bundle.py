@@ -13,7 +13,7 @@ from _colmap import ceres_adjust, synthetic_model
 from scipy.optimize import least_squares
 from scipy.spatial.transform import Rotation
 
-from jaxframes import io, lsq
+from jaxframes import _lsq, io, lsq
 
 pytestmark = pytest.mark.float64("compares optima with Ceres' float64 ones")
 
@@ -87,6 +87,20 @@ def test_schur_steps_equal_the_sparse_cholesky(small_model):
         np.testing.assert_allclose(schur.values[name], cholesky.values[name], atol=1e-9)
     # The fixed poses do not move.
     np.testing.assert_array_equal(schur.values["poses"][:2], problem.values["poses"][:2])
+
+
+def test_implicit_schur_equals_the_dense_one(small_model, monkeypatch):
+    problem = lsq.colmap_problem(*small_model, refine_intrinsics=True)
+    fixed = _fixed(problem)
+    dense = lsq.solve(problem.values, problem.factors, fixed=fixed, eliminate="points")
+    # "auto" takes the conjugate gradients once the dense systems exceed their limit.
+    monkeypatch.setattr(_lsq, "_SCHUR_LIMIT", 100)
+    implicit = lsq.solve(problem.values, problem.factors, fixed=fixed, eliminate="points")
+    assert bool(implicit.ok) and int(implicit.linear_iterations) > 0
+    assert int(dense.linear_iterations) == 0
+    np.testing.assert_allclose(float(implicit.cost), float(dense.cost), rtol=1e-12)
+    for name in problem.values:
+        np.testing.assert_allclose(implicit.values[name], dense.values[name], atol=1e-7)
 
 
 def test_reprojection_equals_opencv():
@@ -177,15 +191,15 @@ def test_bundle_adjustment_rejects_bad_input(small_model):
         lsq.solve(values, factors, eliminate="pts")
     with pytest.raises(ValueError, match=r"needs eliminate= one of"):
         lsq.solve(values, factors, linear_solver="schur")
-    with pytest.raises(ValueError, match=r"eliminate= is for linear_solver='schur', not 'pcg'"):
+    with pytest.raises(ValueError, match=r"eliminate= is for linear_solver='schur' or 'schur_"):
         lsq.solve(values, factors, linear_solver="pcg", eliminate="points")
     pair = lsq.factor(lambda a, b, _: a - b, ("points", "points"), ([0], [1]))
     with pytest.raises(ValueError, match=r"factors\[1\] reads 2 variables of 'points'"):
         lsq.solve(values, (*factors, pair), eliminate="points")
     many = {"poses": np.tile(np.eye(4), (1700, 1, 1)), "points": values["points"]}
     unread = {"poses": np.arange(1700) >= len(values["poses"])}
-    with pytest.raises(ValueError, match=r"reduced system \(10200 unknowns\).*use 'pcg'"):
-        lsq.solve(many, factors, fixed=unread, eliminate="points")
+    with pytest.raises(ValueError, match=r"reduced system \(10200 unknowns\).*use 'schur_pcg'"):
+        lsq.solve(many, factors, fixed=unread, linear_solver="schur", eliminate="points")
     # Gradients factorise the sparse Hessian, which "schur" does not analyse.
     with pytest.raises(ValueError, match=r"linear_solver='schur' does not analyse"):
         jax.grad(
