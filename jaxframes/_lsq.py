@@ -344,6 +344,33 @@ def _reprojection_residual(T: jax.Array, X: jax.Array, data) -> jax.Array:
     return _camera._project(K, T[:3, :3] @ X + T[:3, 3], distortion) - uv
 
 
+def _reprojection_linearise(T: jax.Array, X: jax.Array, data):
+    """`(r, [J_T, J_X])` of the reprojection residual. With `P = R X + t`, moving `T` by
+    `exp(d)`, `d = (v, omega)`, moves P by `R (v + omega x X)` and X by `e` moves it by
+    `R e`; the pixels move by `K_xy D (dxy/dP) dP`, D the distortion's Jacobian."""
+    uv, K, distortion = data
+    R = T[:3, :3]
+    P = R @ X + T[:3, 3]
+    valid = _camera._in_front(P)
+    z = jnp.where(valid, P[2], 1.0)
+    xy = P[:2] / z
+    if distortion is None:
+        distorted, D = xy, jnp.eye(2, dtype=P.dtype)
+    else:
+        distorted, (j_xx, j_xy, j_yy) = _camera._distort_with_jacobian(xy, distortion)
+        D = jnp.concatenate([j_xx, j_xy, j_xy, j_yy]).reshape(2, 2)
+    r = jnp.where(valid, _camera._pixels_from_normalized(K, distorted) - uv, jnp.nan)
+    zero = jnp.zeros((), P.dtype)
+    d_xy = jnp.stack(
+        [
+            jnp.stack([1 / z, zero, -xy[0] / z]),
+            jnp.stack([zero, 1 / z, -xy[1] / z]),
+        ]
+    )
+    J_X = K[:2, :2] @ D @ d_xy @ R
+    return r, jnp.concatenate([J_X, -J_X @ _so3.hat(X), J_X], axis=-1)
+
+
 def reprojection(
     poses: str,
     points: str,
@@ -404,6 +431,7 @@ def reprojection(
         information,
         loss=loss,
         loss_scale=loss_scale,
+        linearise=_reprojection_linearise,
     )
 
 
@@ -699,25 +727,54 @@ def _solve_schur(blocks, layout: _Layout, g, damping, free, eliminate: str):
     reduced = layout.size - count * d
     dtype = g.dtype
 
-    def position(columns):  # position of a column in the reduced vector
-        return jnp.where(columns < start, columns, columns - count * d)
-
+    kept = [n for n in layout.names if n != eliminate]
+    size = {
+        n: (layout.counts[layout.names.index(n)], layout.dims[layout.names.index(n)])
+        for n in layout.names
+    }
+    # Sums per pair of variables, scattered with one index per factor and variable (XLA CPU's
+    # scatter costs per index): A's blocks per pair of kept groups (n_a, n_b, d_a, d_b), W's
+    # per kept group (n_a, points, d_a, d), V per point.
+    A_pairs: dict[tuple[str, str], jax.Array] = {}
+    W_groups = {n: jnp.zeros((size[n][0], count, size[n][1], d), dtype) for n in kept}
     V = jnp.zeros((count, d, d), dtype)
-    W = jnp.zeros((reduced, count, d), dtype)
-    A = jnp.zeros((reduced, reduced), dtype)
     for b in blocks:
-        offsets = np.cumsum([0] + [layout.dims[layout.names.index(n)] for n in b.names])
-        kept = [
-            np.arange(offsets[a], offsets[a + 1]) for a, n in enumerate(b.names) if n != eliminate
+        offsets = np.cumsum([0] + [size[n][1] for n in b.names])
+        slots = [
+            (n, b.J[:, :, offsets[a] : offsets[a + 1]], b.rows[a]) for a, n in enumerate(b.names)
         ]
-        kept = np.concatenate(kept) if kept else np.zeros((0,), np.int64)
-        J_c, c = b.J[:, :, kept], position(b.columns[:, kept])
-        A = A.at[c[:, :, None], c[:, None, :]].add(jnp.einsum("mrd,mre->mde", J_c, J_c))
+        others = [s for s in slots if s[0] != eliminate]
+        for n_a, J_a, rows_a in others:
+            for n_b, J_b, rows_b in others:
+                block = A_pairs.get((n_a, n_b))
+                if block is None:
+                    block = jnp.zeros(
+                        (size[n_a][0], size[n_b][0], size[n_a][1], size[n_b][1]), dtype
+                    )
+                product = jnp.einsum("mrd,mre->mde", J_a, J_b)
+                A_pairs[(n_a, n_b)] = block.at[rows_a, rows_b].add(product)
         if eliminate in b.names:
-            a = b.names.index(eliminate)
-            J_p, rows = b.J[:, :, offsets[a] : offsets[a + 1]], b.rows[a]
-            V = V.at[rows].add(jnp.einsum("mrd,mre->mde", J_p, J_p))
-            W = W.at[c, rows[:, None]].add(jnp.einsum("mrd,mre->mde", J_c, J_p))
+            _, J_p, rows_p = slots[b.names.index(eliminate)]
+            V = V.at[rows_p].add(jnp.einsum("mrd,mre->mde", J_p, J_p))
+            for n_a, J_a, rows_a in others:
+                product = jnp.einsum("mrd,mre->mde", J_a, J_p)
+                W_groups[n_a] = W_groups[n_a].at[rows_a, rows_p].add(product)
+
+    def dense(n_a, n_b):
+        (c_a, d_a), (c_b, d_b) = size[n_a], size[n_b]
+        block = A_pairs.get((n_a, n_b), jnp.zeros((c_a, c_b, d_a, d_b), dtype))
+        return block.transpose(0, 2, 1, 3).reshape(c_a * d_a, c_b * d_b)
+
+    A = (
+        jnp.block([[dense(n_a, n_b) for n_b in kept] for n_a in kept])
+        if kept
+        else jnp.zeros((0, 0), dtype)
+    )
+    W = (
+        jnp.concatenate([W_groups[n].transpose(0, 2, 1, 3).reshape(-1, count, d) for n in kept])
+        if kept
+        else jnp.zeros((0, count, d), dtype)
+    )
     diagonal = _diagonal(blocks, layout.size, dtype)
     shift = _scaling(diagonal, damping) + (1 - free)
     V = V + jax.vmap(jnp.diag)(shift[start:stop].reshape(count, d))

@@ -13,6 +13,7 @@ from _colmap import ceres_adjust, synthetic_model
 from scipy.optimize import least_squares
 from scipy.spatial.transform import Rotation
 
+import jaxframes as jf
 from jaxframes import _lsq, io, lsq
 
 pytestmark = pytest.mark.float64("compares optima with Ceres' float64 ones")
@@ -129,6 +130,30 @@ def _bal_numpy(cameras, X, uv):
     n2 = np.sum(p * p, axis=1, keepdims=True)
     scale = cameras[:, 6:7] * (1 + cameras[:, 7:8] * n2 + cameras[:, 8:9] * n2**2)
     return scale * p - uv
+
+
+@pytest.mark.parametrize("dtype", (np.float32, np.float64))
+@pytest.mark.parametrize("coefficients", (0, 4, 8))
+def test_reprojection_jacobians_equal_autodiff(dtype, coefficients):
+    rng = np.random.default_rng(coefficients)
+    n, p, m = 3, 10, 24
+    T = np.asarray(jf.se3.exp(jnp.asarray(rng.normal(size=(n, 6)) * 0.3))).astype(dtype)
+    X = (rng.normal(size=(p, 3)) * 0.5 + [0, 0, 4]).astype(dtype)
+    rows = (rng.integers(0, n, m), rng.integers(0, p, m))
+    K = np.array([[800.0, 0.5, 320], [0, 780, 240], [0, 0, 1]], dtype)
+    distortion = (rng.normal(size=coefficients) * 0.05).astype(dtype) if coefficients else None
+    uv = rng.normal(size=(m, 2)).astype(dtype)
+    analytic = lsq.reprojection("poses", "points", *rows, uv, K, distortion)
+    assert analytic.linearise is not None
+    autodiff = lsq.factor(_lsq._reprojection_residual, ("poses", "points"), rows, analytic.data)
+    values = {"poses": jnp.asarray(T), "points": jnp.asarray(X)}
+    layout = _lsq._layout(values)
+    free = jnp.ones((layout.size,), dtype)
+    (a, _), (b, _) = (_lsq._linearise_group(f, layout, values, free) for f in (analytic, autodiff))
+    scale = np.abs(np.asarray(b.J)).max()
+    tolerance = 1e-12 if dtype == np.float64 else 1e-5
+    np.testing.assert_allclose(a.r, b.r, atol=tolerance * 1e3)
+    np.testing.assert_allclose(a.J, b.J, atol=tolerance * scale)
 
 
 def test_bal_camera_equals_numpy():
