@@ -10,9 +10,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import _camera, _host
+from . import _host
 from ._convert import _COLMAP_OPENCV_MODELS, _colmap_intrinsics
-from ._lsq import Factor, factor, reprojection
+from ._lsq import Factor, _reprojection_linearise, _reprojection_residual, factor, reprojection
 from .io import _COLMAP_MODEL_PARAMS, ColmapCamera, ColmapImage, ColmapPoint3D
 
 __all__ = ["ColmapProblem", "colmap_problem"]
@@ -26,12 +26,27 @@ class _IntrinsicsResidual:
     model: str
     refined: tuple[int, ...]
 
+    def intrinsics(self, theta: jax.Array, params: jax.Array):
+        return _colmap_intrinsics(self.model, params.at[np.array(self.refined)].set(theta), jnp)
+
     def __call__(self, T: jax.Array, X: jax.Array, theta: jax.Array, data) -> jax.Array:
         uv, params = data
-        K, distortion = _colmap_intrinsics(
-            self.model, params.at[np.array(self.refined)].set(theta), jnp
-        )
-        return _camera._project(K, T[:3, :3] @ X + T[:3, 3], distortion) - uv
+        return _reprojection_residual(T, X, (uv, *self.intrinsics(theta, params)))
+
+
+@dataclasses.dataclass(frozen=True)
+class _IntrinsicsLinearise:
+    """`(r, [J_T, J_X, J_theta])` of an `_IntrinsicsResidual`: the pose's and the point's
+    Jacobians analytic (as in `lsq.reprojection`), the few parameters' by forward-mode
+    autodiff. A value (not a bound method), so that equal problems share one compiled solve."""
+
+    residual: _IntrinsicsResidual
+
+    def __call__(self, T: jax.Array, X: jax.Array, theta: jax.Array, data):
+        uv, params = data
+        r, J = _reprojection_linearise(T, X, (uv, *self.residual.intrinsics(theta, params)))
+        J_theta = jax.jacfwd(lambda th: self.residual(T, X, th, data))(theta)
+        return r, jnp.concatenate([J, J_theta], axis=-1)
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -203,13 +218,15 @@ def colmap_problem(
         refined = tuple(k for k, n in enumerate(names) if n not in ("cx", "cy"))
         params = np.stack([np.asarray(c.params, np.float64) for c in cameras.values()])
         values["intrinsics"] = params[:, refined]
+        residual = _IntrinsicsResidual(model, refined)
         f = factor(
-            _IntrinsicsResidual(model, refined),
+            residual,
             ("poses", "points", "intrinsics"),
             (pose_rows, point_rows, camera_rows),
             (uv, params[camera_rows]),
             loss=loss,
             loss_scale=loss_scale,
+            linearise=_IntrinsicsLinearise(residual),
         )
     return ColmapProblem(
         values=values,

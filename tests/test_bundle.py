@@ -4,6 +4,8 @@ synthetic reconstructions, OpenCV's projection and a NumPy BAL camera."""
 
 from __future__ import annotations
 
+import dataclasses
+
 import cv2
 import jax
 import jax.numpy as jnp
@@ -154,6 +156,21 @@ def test_reprojection_jacobians_equal_autodiff(dtype, coefficients):
     tolerance = 1e-12 if dtype == np.float64 else 1e-5
     np.testing.assert_allclose(a.r, b.r, atol=tolerance * 1e3)
     np.testing.assert_allclose(a.J, b.J, atol=tolerance * scale)
+
+
+def test_refined_intrinsics_jacobians_equal_autodiff(small_model):
+    problem = lsq.colmap_problem(*small_model, refine_intrinsics=True)
+    (analytic,) = problem.factors
+    autodiff = dataclasses.replace(analytic, linearise=None)
+    values = {name: jnp.asarray(v) for name, v in problem.values.items()}
+    layout = _lsq._layout(values)
+    free = jnp.ones((layout.size,), jnp.float64)
+    (a, _), (b, _) = (_lsq._linearise_group(f, layout, values, free) for f in (analytic, autodiff))
+    np.testing.assert_allclose(a.r, b.r, atol=1e-9)
+    np.testing.assert_allclose(a.J, b.J, rtol=1e-10, atol=1e-9 * np.abs(np.asarray(b.J)).max())
+    # Equal problems are equal factors: one compiled solve serves both.
+    again = lsq.colmap_problem(*small_model, refine_intrinsics=True).factors[0]
+    assert again.linearise == analytic.linearise and again.residual == analytic.residual
 
 
 def test_bal_camera_equals_numpy():
