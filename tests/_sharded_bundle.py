@@ -1,6 +1,7 @@
 """Run in a fresh process with 4 host devices (see test_sharding.py): a bundle adjustment
-(`lsq.colmap_problem` of the COLMAP text model in the directory given as the argument) solved
-with its observations and points sharded over a 4-device mesh, against the unsharded solve.
+(`lsq.colmap_problem` of the COLMAP text model in the directory given as the first argument)
+solved by the Schur solver given as the second ("schur" or "schur_pcg") with its observations
+and points sharded over a 4-device mesh, against the unsharded solve.
 
 Prints one JSON line: both costs, the largest difference of the optimised values, whether the
 optimised points stay split over the devices, and the collectives in the compiled program.
@@ -32,7 +33,7 @@ from _compiled import compiled_solve  # noqa: E402
 from jaxframes import io, lsq  # noqa: E402
 
 
-def main(directory: Path) -> None:
+def main(directory: Path, solver: str) -> None:
     model = (
         io.read_colmap_cameras(directory / "cameras.txt"),
         io.read_colmap_images(directory / "images.txt"),
@@ -40,15 +41,19 @@ def main(directory: Path) -> None:
     )
     problem = lsq.colmap_problem(*model)
     fixed = {"poses": np.arange(len(problem.image_ids)) < 2}
-    reference = lsq.solve(problem.values, problem.factors, fixed=fixed, eliminate="points")
+    reference = lsq.solve(
+        problem.values, problem.factors, fixed=fixed, eliminate="points", linear_solver=solver
+    )
 
     # Observations (the factors' data) and points split along their first axis.
     rows = NamedSharding(Mesh(np.array(jax.devices()), ("rows",)), PartitionSpec("rows"))
     (f,) = problem.factors
     sharded = dataclasses.replace(f, data=jax.device_put(f.data, rows))
     values = dict(problem.values, points=jax.device_put(problem.values["points"], rows))
-    result = lsq.solve(values, (sharded,), fixed=fixed, eliminate="points")
-    program = compiled_solve(values, (sharded,), fixed=fixed, eliminate="points").as_text()
+    result = lsq.solve(values, (sharded,), fixed=fixed, eliminate="points", linear_solver=solver)
+    program = compiled_solve(
+        values, (sharded,), fixed=fixed, eliminate="points", linear_solver=solver
+    ).as_text()
     collectives = collections.Counter(
         re.findall(r"\b(all-reduce|all-gather|reduce-scatter|all-to-all)\(", program)
     )
@@ -74,4 +79,4 @@ def main(directory: Path) -> None:
 
 
 if __name__ == "__main__":
-    main(Path(sys.argv[1]))
+    main(Path(sys.argv[1]), sys.argv[2])

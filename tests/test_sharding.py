@@ -38,10 +38,11 @@ def test_sharded_results_match_unsharded_and_stay_split():
         assert "identical_per_shard=True" in line and "split_over_4=True" in line, line
 
 
-def test_sharded_bundle_adjustment_equals_unsharded(tmp_path):
+@pytest.mark.parametrize("solver", ("schur", "schur_pcg"))
+def test_sharded_bundle_adjustment_equals_unsharded(tmp_path, solver):
     pycolmap = pytest.importorskip("pycolmap")
     synthetic_model(pycolmap, tmp_path, images=8, points=200)
-    done = _run("_sharded_bundle.py", str(tmp_path))
+    done = _run("_sharded_bundle.py", str(tmp_path), solver)
     assert done.returncode == 0, done.stdout + done.stderr
     report = json.loads(done.stdout.splitlines()[-1])
     assert report["devices"] == 4 and report["observations"] == 1600 and report["ok"], report
