@@ -715,79 +715,92 @@ def _pattern(layout: _Layout, factors: Sequence[Factor]) -> _sparse.Pattern:
     return _sparse.analyse(widths, groups, group_widths)
 
 
-def _solve_schur(blocks, layout: _Layout, g, damping, free, eliminate: str):
-    """The damped system with the variables of group `eliminate` (the points of a bundle
-    adjustment: no factor reads two of them) eliminated first (Brown 1958; Triggs et al. 2000,
-    sec. 6.1). Per point `V_p` (d x d), the coupling `W` of the other unknowns with it, and the
-    rest `A`: `(A - W V^-1 W^T) x_c = -g_c + W V^-1 g_p` is factorised densely (Cholesky),
-    then `x_p = V^-1 (-g_p - W^T x_c)`."""
+def _schur_parts(layout: _Layout, eliminate: str, slots, block, dtype):
+    """`(A, W, V)` of a system given per factor group `k`: `slots[k]` its variables'
+    `(group, rows)` and `block(k, a, b)` the (m, d_a, d_b) blocks between its variables a and
+    b. V (points, d, d) holds the blocks of group `eliminate`, W (reduced, points, d) its
+    coupling to the other unknowns, A (reduced, reduced) the rest. Sums are scattered per pair
+    of variables, one index per factor and variable (XLA CPU's scatter costs per index)."""
     k = layout.names.index(eliminate)
-    count, d, start = layout.counts[k], layout.dims[k], layout.offset(eliminate)
-    stop = start + count * d
-    reduced = layout.size - count * d
-    dtype = g.dtype
-
+    count, d = layout.counts[k], layout.dims[k]
     kept = [n for n in layout.names if n != eliminate]
     size = {
         n: (layout.counts[layout.names.index(n)], layout.dims[layout.names.index(n)])
         for n in layout.names
     }
-    # Sums per pair of variables, scattered with one index per factor and variable (XLA CPU's
-    # scatter costs per index): A's blocks per pair of kept groups (n_a, n_b, d_a, d_b), W's
-    # per kept group (n_a, points, d_a, d), V per point.
     A_pairs: dict[tuple[str, str], jax.Array] = {}
-    W_groups = {n: jnp.zeros((size[n][0], count, size[n][1], d), dtype) for n in kept}
+    W_groups: dict[str, jax.Array] = {}
     V = jnp.zeros((count, d, d), dtype)
-    for b in blocks:
-        offsets = np.cumsum([0] + [size[n][1] for n in b.names])
-        slots = [
-            (n, b.J[:, :, offsets[a] : offsets[a + 1]], b.rows[a]) for a, n in enumerate(b.names)
-        ]
-        others = [s for s in slots if s[0] != eliminate]
-        for n_a, J_a, rows_a in others:
-            for n_b, J_b, rows_b in others:
-                block = A_pairs.get((n_a, n_b))
-                if block is None:
-                    block = jnp.zeros(
-                        (size[n_a][0], size[n_b][0], size[n_a][1], size[n_b][1]), dtype
-                    )
-                product = jnp.einsum("mrd,mre->mde", J_a, J_b)
-                A_pairs[(n_a, n_b)] = block.at[rows_a, rows_b].add(product)
-        if eliminate in b.names:
-            _, J_p, rows_p = slots[b.names.index(eliminate)]
-            V = V.at[rows_p].add(jnp.einsum("mrd,mre->mde", J_p, J_p))
-            for n_a, J_a, rows_a in others:
-                product = jnp.einsum("mrd,mre->mde", J_a, J_p)
-                W_groups[n_a] = W_groups[n_a].at[rows_a, rows_p].add(product)
+    for f, variables in enumerate(slots):
+        for a, (n_a, rows_a) in enumerate(variables):
+            for b, (n_b, rows_b) in enumerate(variables):
+                if n_a == eliminate:  # (point, other) is the transpose of W's block
+                    if n_b == eliminate:
+                        V = V.at[rows_a].add(block(f, a, b))
+                elif n_b == eliminate:
+                    W = W_groups.get(n_a, jnp.zeros((size[n_a][0], count, size[n_a][1], d), dtype))
+                    W_groups[n_a] = W.at[rows_a, rows_b].add(block(f, a, b))
+                else:
+                    shape = (size[n_a][0], size[n_b][0], size[n_a][1], size[n_b][1])
+                    A = A_pairs.get((n_a, n_b), jnp.zeros(shape, dtype))
+                    A_pairs[(n_a, n_b)] = A.at[rows_a, rows_b].add(block(f, a, b))
 
     def dense(n_a, n_b):
         (c_a, d_a), (c_b, d_b) = size[n_a], size[n_b]
-        block = A_pairs.get((n_a, n_b), jnp.zeros((c_a, c_b, d_a, d_b), dtype))
-        return block.transpose(0, 2, 1, 3).reshape(c_a * d_a, c_b * d_b)
+        pair = A_pairs.get((n_a, n_b), jnp.zeros((c_a, c_b, d_a, d_b), dtype))
+        return pair.transpose(0, 2, 1, 3).reshape(c_a * d_a, c_b * d_b)
 
-    A = (
-        jnp.block([[dense(n_a, n_b) for n_b in kept] for n_a in kept])
-        if kept
-        else jnp.zeros((0, 0), dtype)
-    )
-    W = (
-        jnp.concatenate([W_groups[n].transpose(0, 2, 1, 3).reshape(-1, count, d) for n in kept])
-        if kept
-        else jnp.zeros((0, count, d), dtype)
-    )
-    diagonal = _diagonal(blocks, layout.size, dtype)
-    shift = _scaling(diagonal, damping) + (1 - free)
+    def coupling(n):
+        c_n, d_n = size[n]
+        W = W_groups.get(n, jnp.zeros((c_n, count, d_n, d), dtype))
+        return W.transpose(0, 2, 1, 3).reshape(c_n * d_n, count, d)
+
+    A = jnp.block([[dense(n_a, n_b) for n_b in kept] for n_a in kept])
+    W = jnp.concatenate([coupling(n) for n in kept])
+    return A, W, V
+
+
+def _schur_solve(layout: _Layout, eliminate: str, A, W, V, shift, g):
+    """x of `(H + diag(shift)) x = -g`, H given by `_schur_parts`' `(A, W, V)`:
+    `(A - W V^-1 W^T) x_c = -g_c + W V^-1 g_p` factorised densely (Cholesky), then
+    `x_p = V^-1 (-g_p - W^T x_c)`."""
+    start = layout.offset(eliminate)
+    count, d, _ = V.shape
+    stop = start + count * d
     V = V + jax.vmap(jnp.diag)(shift[start:stop].reshape(count, d))
     A = A + jnp.diag(jnp.concatenate([shift[:start], shift[stop:]]))
     g_p = g[start:stop].reshape(count, d)
     g_c = jnp.concatenate([g[:start], g[stop:]])
     V_inv = jnp.linalg.inv(V)
     Y = jnp.einsum("cpe,pef->cpf", W, V_inv)  # W V^-1
-    S = A - Y.reshape(reduced, -1) @ W.reshape(reduced, -1).T
+    S = A - Y.reshape(A.shape[0], -1) @ W.reshape(A.shape[0], -1).T
     L = jnp.linalg.cholesky(S)
     x_c = jax.scipy.linalg.cho_solve((L, True), jnp.einsum("cpf,pf->c", Y, g_p) - g_c)
     x_p = jnp.einsum("pef,pf->pe", V_inv, -g_p - jnp.einsum("cpe,c->pe", W, x_c))
-    x = jnp.concatenate([x_c[:start], x_p.reshape(-1), x_c[start:]])
+    return jnp.concatenate([x_c[:start], x_p.reshape(-1), x_c[start:]])
+
+
+def _slices(layout: _Layout, names: Sequence[str]) -> list[slice]:
+    """The columns of each variable of a factor in its stacked tangent vector."""
+    offsets = np.cumsum([0] + [layout.dims[layout.names.index(n)] for n in names])
+    return [slice(int(offsets[a]), int(offsets[a + 1])) for a in range(len(names))]
+
+
+def _solve_schur(blocks, layout: _Layout, g, damping, free, eliminate: str):
+    """The damped system with the variables of group `eliminate` (the points of a bundle
+    adjustment: no factor reads two of them) eliminated first (Brown 1958; Triggs et al. 2000,
+    sec. 6.1): per point `V_p` (d x d), the coupling `W` of the other unknowns with it, and
+    the rest `A`, from the Jacobians' products."""
+    columns = [_slices(layout, b.names) for b in blocks]
+
+    def block(k, a, b):
+        J = blocks[k].J
+        return jnp.einsum("mrd,mre->mde", J[:, :, columns[k][a]], J[:, :, columns[k][b]])
+
+    slots = [list(zip(b.names, b.rows, strict=True)) for b in blocks]
+    A, W, V = _schur_parts(layout, eliminate, slots, block, g.dtype)
+    shift = _scaling(_diagonal(blocks, layout.size, g.dtype), damping) + (1 - free)
+    x = _schur_solve(layout, eliminate, A, W, V, shift, g)
     return x, jnp.all(jnp.isfinite(x)), jnp.int32(0)
 
 
@@ -1229,8 +1242,9 @@ def _implicit_value(optimum, factors, fixed, index, options: _Options):
     """The optimum, as a function of the factors by implicit differentiation: at a minimum the
     tangent gradient `g(x, theta)` vanishes, so `dx = -H^-1 (dg/dtheta) dtheta` with H the
     exact Hessian in the tangent spaces (its blocks by autodiff, factorised by the sparse
-    Cholesky), and a cotangent `b` of the optimum gives `-d(lambda . g)/dtheta`, `H lambda = b`
-    (the adjoint method; the start does not move a minimum)."""
+    Cholesky, or with `eliminate=` by the dense Schur complement), and a cotangent `b` of the
+    optimum gives `-d(lambda . g)/dtheta`, `H lambda = b` (the adjoint method; the start does
+    not move a minimum)."""
     return optimum
 
 
@@ -1240,27 +1254,39 @@ def _implicit_fwd(optimum, factors, fixed, index, options):
 
 def _implicit_bwd(options: _Options, saved, cotangent):
     optimum, factors, fixed, index = saved
-    if options.eliminate is not None:
-        raise ValueError(
-            "gradients of lsq.solve factorise the Hessian with the sparse Cholesky; "
-            f"linear_solver={options.linear_solver!r} does not analyse its pattern: "
-            "differentiate a solve with linear_solver='cholesky' (or 'auto' without eliminate=)"
-        )
-    if options.adjoint is None:
-        raise ValueError(
-            "gradients of lsq.solve factorise the Hessian with the sparse Cholesky, whose "
-            "pattern comes from the factors' indices: they must be concrete, not traced"
-        )
     layout = _layout(optimum)
     free = _free(layout, fixed, optimum)
     zero = jnp.zeros((layout.size,), free.dtype)
     _, pull = jax.vjp(lambda d: _move(layout, optimum, d), zero)
     (b,) = pull(cotangent)
-    blocks = [_hessian_blocks(f, layout, optimum, free) for f in factors]
-    shape = options.adjoint
-    buffer = _sparse.assemble(shape, index, blocks)
-    buffer = buffer.at[index["diagonal"]].add(1 - free, mode="promise_in_bounds")
-    lam = _sparse.solve(shape, index, _sparse.factorise(shape, index, buffer), b * free)
+    if options.eliminate is not None:
+        # The exact Hessian has the Gauss-Newton one's structure: the same elimination.
+        if not _schur_fits(layout, options.eliminate):
+            raise ValueError(
+                "gradients of a solve with eliminate= factorise the reduced system of the "
+                f"exact Hessian densely, which exceeds {_SCHUR_LIMIT:.0e} entries here"
+            )
+        blocks = [_hessian_blocks(f, layout, optimum, free) for f in factors]
+        columns = [_slices(layout, f.variables) for f in factors]
+        A, W, V = _schur_parts(
+            layout,
+            options.eliminate,
+            [list(zip(f.variables, f.indices, strict=True)) for f in factors],
+            lambda k, a, c: blocks[k][:, columns[k][a], columns[k][c]],
+            b.dtype,
+        )
+        lam = _schur_solve(layout, options.eliminate, A, W, V, 1 - free, -(b * free))
+    else:
+        shape = options.adjoint
+        if shape is None:
+            raise ValueError(
+                "gradients of lsq.solve factorise the Hessian with the sparse Cholesky, whose "
+                "pattern comes from the factors' indices: they must be concrete, not traced"
+            )
+        blocks = [_hessian_blocks(f, layout, optimum, free) for f in factors]
+        buffer = _sparse.assemble(shape, index, blocks)
+        buffer = buffer.at[index["diagonal"]].add(1 - free, mode="promise_in_bounds")
+        lam = _sparse.solve(shape, index, _sparse.factorise(shape, index, buffer), b * free)
 
     def pairing(fs):
         # lambda . g = the cost's derivative along lambda: one forward-mode pass of the cost.
@@ -1275,6 +1301,14 @@ def _implicit_bwd(options: _Options, saved, cotangent):
 
 _implicit = jax.custom_vjp(_implicit_value, nondiff_argnums=(4,))
 _implicit.defvjp(_implicit_fwd, _implicit_bwd)
+
+
+def _schur_fits(layout: _Layout, eliminate: str) -> bool:
+    """Whether the dense reduced system and its coupling take at most `_SCHUR_LIMIT` entries."""
+    k = layout.names.index(eliminate)
+    eliminated = layout.counts[k] * layout.dims[k]
+    reduced = layout.size - eliminated
+    return reduced * (reduced + eliminated) <= _SCHUR_LIMIT
 
 
 def _check_eliminate(
@@ -1297,7 +1331,7 @@ def _check_eliminate(
     k = layout.names.index(eliminate)
     eliminated = layout.counts[k] * layout.dims[k]
     reduced = layout.size - eliminated
-    fits = reduced * (reduced + eliminated) <= _SCHUR_LIMIT
+    fits = _schur_fits(layout, eliminate)
     if linear_solver == "schur" and not fits:
         raise ValueError(
             f"linear_solver='schur' holds the reduced system ({reduced} unknowns) and its "
@@ -1377,7 +1411,9 @@ def solve(
         system formed and factorised densely; at most 1e8 entries in it and its coupling to
         them) or "schur_pcg" (the reduced system solved by conjugate gradients without
         forming it; memory linear in the observations, iterations bounded by
-        `max_linear_iterations`).
+        `max_linear_iterations`). Gradients of the optimum solve their adjoint system with
+        the sparse Cholesky, or with `eliminate=` by the dense Schur complement of the exact
+        Hessian.
       eliminate: for "schur" / "schur_pcg", the variable group to eliminate (no factor may
         read two of its variables); "auto" with `eliminate` given is "schur" while it fits
         its limit, "schur_pcg" beyond.
@@ -1447,7 +1483,7 @@ def solve(
             "be concrete (NumPy arrays, or constants inside your jit), not traced"
         )
     # The pattern serves the cholesky solver and the gradients (which factorise the Hessian);
-    # the Schur solvers need neither (and refuse gradients).
+    # the Schur solvers need neither (their gradients eliminate as their steps do).
     try:
         pattern = _pattern(layout, factors) if concrete and linear_solver not in schur else None
     except OverflowError:

@@ -242,14 +242,6 @@ def test_bundle_adjustment_rejects_bad_input(small_model):
     unread = {"poses": np.arange(1700) >= len(values["poses"])}
     with pytest.raises(ValueError, match=r"reduced system \(10200 unknowns\).*use 'schur_pcg'"):
         lsq.solve(many, factors, fixed=unread, linear_solver="schur", eliminate="points")
-    # Gradients factorise the sparse Hessian, which "schur" does not analyse.
-    with pytest.raises(ValueError, match=r"linear_solver='schur' does not analyse"):
-        jax.grad(
-            lambda fs: (
-                lsq.solve(values, fs, max_iterations=1, eliminate="points").values["points"].sum()
-            ),
-            allow_int=True,
-        )(factors)
     with pytest.raises(ValueError, match=r"observations must have shape \(m, 2\)"):
         lsq.reprojection("poses", "points", [0], [0], np.zeros((1, 3)), np.eye(3))
     with pytest.raises(ValueError, match=r"K must have shape \(3, 3\) or \(1, 3, 3\)"):
@@ -282,11 +274,15 @@ def test_bundle_adjustment_rejects_bad_input(small_model):
         lsq.colmap_problem(pinhole, images, points3D, refine_intrinsics=True)
 
 
-def test_gradients_of_a_bundle_adjustment_equal_central_differences(small_model):
+@pytest.mark.parametrize(
+    "solver", ({"linear_solver": "cholesky"}, {"eliminate": "points"}), ids=("cholesky", "schur")
+)
+def test_gradients_of_a_bundle_adjustment_equal_central_differences(small_model, solver):
     """`jax.grad` of a loss of the optimised points and poses with respect to the keypoints
-    and the cameras' intrinsic matrices (implicit differentiation with the sparse Cholesky;
-    two poses fixed) equals central differences of re-solved problems along random
-    directions, relative to |gradient| |direction|."""
+    and the cameras' intrinsic matrices (implicit differentiation, its adjoint system solved
+    by the sparse Cholesky or by the Schur complement of the exact Hessian; two poses fixed)
+    equals central differences of re-solved problems along random directions, relative to
+    |gradient| |direction|."""
     problem = lsq.colmap_problem(*small_model)
     (f,) = problem.factors
     uv, K, distortion = f.data
@@ -298,7 +294,7 @@ def test_gradients_of_a_bundle_adjustment_equal_central_differences(small_model)
 
     def objective(uv_, K_):
         g = lsq.reprojection("poses", "points", *f.indices, uv_, K_, distortion)
-        result = lsq.solve(problem.values, [g], fixed=fixed, linear_solver="cholesky", **tight)
+        result = lsq.solve(problem.values, [g], fixed=fixed, **solver, **tight)
         values = result.values
         return jnp.sum(W_points * values["points"]) + jnp.sum(W_poses * values["poses"])
 
