@@ -530,6 +530,11 @@ class _Layout:
     counts: tuple[int, ...]
     dims: tuple[int, ...]
 
+    def shape(self, name: str) -> tuple[int, int]:
+        """`(count, dim)` of group `name`: its variables and their tangent dimension."""
+        k = self.names.index(name)
+        return self.counts[k], self.dims[k]
+
     def offset(self, name: str) -> int:
         k = self.names.index(name)
         return sum(c * d for c, d in zip(self.counts[:k], self.dims[:k], strict=True))
@@ -721,13 +726,9 @@ def _schur_parts(layout: _Layout, eliminate: str, slots, block, dtype):
     b. V (points, d, d) holds the blocks of group `eliminate`, W (reduced, points, d) its
     coupling to the other unknowns, A (reduced, reduced) the rest. Sums are scattered per pair
     of variables, one index per factor and variable (XLA CPU's scatter costs per index)."""
-    k = layout.names.index(eliminate)
-    count, d = layout.counts[k], layout.dims[k]
+    count, d = layout.shape(eliminate)
     kept = [n for n in layout.names if n != eliminate]
-    size = {
-        n: (layout.counts[layout.names.index(n)], layout.dims[layout.names.index(n)])
-        for n in layout.names
-    }
+    size = {n: layout.shape(n) for n in layout.names}
     A_pairs: dict[tuple[str, str], jax.Array] = {}
     W_groups: dict[str, jax.Array] = {}
     V = jnp.zeros((count, d, d), dtype)
@@ -879,10 +880,8 @@ def _solve_schur_pcg(blocks, layout, g, damping, free, eliminate, tolerance, max
     iteration, preconditioned by the inverses of the kept variables' damped diagonal blocks."""
     scaling, inverses = _block_jacobi(blocks, layout, g, damping, free)
     start = layout.offset(eliminate)
-    stop = (
-        start
-        + layout.counts[layout.names.index(eliminate)] * layout.dims[layout.names.index(eliminate)]
-    )
+    count, d = layout.shape(eliminate)
+    stop = start + count * d
 
     def H(x):
         return _normal_product(blocks, x) + scaling * x
@@ -1303,11 +1302,15 @@ _implicit = jax.custom_vjp(_implicit_value, nondiff_argnums=(4,))
 _implicit.defvjp(_implicit_fwd, _implicit_bwd)
 
 
+def _schur_sizes(layout: _Layout, eliminate: str) -> tuple[int, int]:
+    """`(reduced, eliminated)` unknowns when group `eliminate` is eliminated."""
+    count, d = layout.shape(eliminate)
+    return layout.size - count * d, count * d
+
+
 def _schur_fits(layout: _Layout, eliminate: str) -> bool:
     """Whether the dense reduced system and its coupling take at most `_SCHUR_LIMIT` entries."""
-    k = layout.names.index(eliminate)
-    eliminated = layout.counts[k] * layout.dims[k]
-    reduced = layout.size - eliminated
+    reduced, eliminated = _schur_sizes(layout, eliminate)
     return reduced * (reduced + eliminated) <= _SCHUR_LIMIT
 
 
@@ -1328,9 +1331,7 @@ def _check_eliminate(
                 f"{eliminate!r}: the Schur complement eliminates only a group whose variables "
                 "no factor reads together"
             )
-    k = layout.names.index(eliminate)
-    eliminated = layout.counts[k] * layout.dims[k]
-    reduced = layout.size - eliminated
+    reduced, eliminated = _schur_sizes(layout, eliminate)
     fits = _schur_fits(layout, eliminate)
     if linear_solver == "schur" and not fits:
         raise ValueError(

@@ -22,7 +22,7 @@ import dataclasses
 import math
 import os
 from collections.abc import Iterable, Iterator
-from typing import Literal, overload
+from typing import Literal, TextIO, cast, overload
 
 import numpy as np
 
@@ -59,13 +59,17 @@ def _where(path: str | os.PathLike, number: int) -> str:
     return f"{os.fspath(path)}:{number}"
 
 
+def _open_text(path: str | os.PathLike, mode: Literal["r", "w"]) -> TextIO:
+    """The UTF-8 text file `path` opened for "r" or "w", through bzip2 if it ends in `.bz2`."""
+    if os.fspath(path).endswith(".bz2"):
+        return cast(TextIO, bz2.open(path, mode + "t", encoding="utf-8"))
+    return open(path, mode, encoding="utf-8")
+
+
 def _lines(path: str | os.PathLike, *, keep_blank: bool = False) -> Iterator[tuple[int, str]]:
     """The data lines of a text file (stripped) with their 1-based numbers; comments skipped.
     A name ending in `.bz2` is read through bzip2."""
-    compressed = os.fspath(path).endswith(".bz2")
-    with (
-        bz2.open(path, "rt", encoding="utf-8") if compressed else open(path, encoding="utf-8") as f
-    ):
+    with _open_text(path, "r") as f:
         for number, line in enumerate(f, start=1):
             text = line.strip()
             if text.startswith("#") or (not text and not keep_blank):
@@ -750,13 +754,8 @@ def write_bal(path: str | os.PathLike, problem: BALProblem) -> None:
         f"{c} {q} {_text(x)} {_text(y)}" for (c, q), (x, y) in zip(rows.tolist(), uv.tolist())
     ]
     lines += [_text(x) for x in np.concatenate([cameras.ravel(), points.ravel()]).tolist()]
-    text = "\n".join(lines) + "\n"
-    if os.fspath(path).endswith(".bz2"):
-        with bz2.open(path, "wt", encoding="utf-8") as f:
-            f.write(text)
-    else:
-        with open(path, "w", encoding="utf-8") as f:
-            f.write(text)
+    with _open_text(path, "w") as f:
+        f.write("\n".join(lines) + "\n")
 
 
 # --- Pose graphs: g2o (`VERTEX_SE3:QUAT`, `EDGE_SE3:QUAT`) and TORO / GTSAM 3D (`VERTEX3`,
