@@ -1365,6 +1365,70 @@ def _check_read(factors: Sequence[Factor], fixed: Mapping[str, jax.Array]) -> No
             )
 
 
+def _components(count: int, pairs: np.ndarray) -> np.ndarray:
+    """(count,) the smallest member of each node's connected component under the edges
+    `pairs` (E, 2): hooking each edge's larger root under its smaller, then pointer jumping,
+    until no edge joins two roots (a few rounds for the graphs of pose graphs and bundle
+    adjustment)."""
+    parent = np.arange(count)
+    while True:
+        a, b = parent[pairs[:, 0]], parent[pairs[:, 1]]
+        joined = a != b
+        if not joined.any():
+            return parent
+        np.minimum.at(parent, np.maximum(a, b)[joined], np.minimum(a, b)[joined])
+        while True:
+            jumped = parent[parent]
+            if np.array_equal(jumped, parent):
+                break
+            parent = jumped
+
+
+def _check_anchored(
+    factors: Sequence[Factor], fixed: Mapping[str, jax.Array], layout: _Layout
+) -> None:
+    """Raises ValueError where the factors split the free variables into unconnected parts and
+    one of them has neither a prior (a factor reading one free variable) nor a factor reading a
+    fixed variable: its placement relative to the other parts is not determined. One
+    connected part without either keeps the start's gauge (the damping holds it) and passes."""
+    if not all(_concrete(i) for f in factors for i in f.indices) or not all(
+        _concrete(m) for m in fixed.values()
+    ):
+        return
+    first = dict(zip(layout.names, np.cumsum([0, *layout.counts[:-1]]).tolist(), strict=True))
+    free = np.concatenate([~np.asarray(fixed[n]) for n in layout.names])
+    pairs, anchors = [], []
+    for f in factors:
+        rows = np.stack(
+            [
+                first[g] + np.asarray(i, np.int64)
+                for g, i in zip(f.variables, f.indices, strict=True)
+            ],
+            axis=-1,
+        )
+        read = free[rows]
+        # A factor ties its free variables together (a star from the first free one); one that
+        # reads a single free variable, or a fixed one besides, anchors them.
+        hub = rows[np.arange(len(rows)), np.argmax(read, axis=-1)]
+        for a in range(rows.shape[1]):
+            pairs.append(np.stack([hub, rows[:, a]], -1)[read[:, a]])
+        anchors.append(hub[read.any(-1) & ((read.sum(-1) == 1) | ~read.all(-1))])
+    root = _components(len(free), np.concatenate(pairs))
+    parts = np.unique(root[free])
+    if len(parts) < 2:
+        return
+    loose = np.setdiff1d(parts, root[np.concatenate(anchors)])
+    if loose.size:
+        k = int(loose[0])
+        name = next(n for n in reversed(layout.names) if first[n] <= k)
+        raise ValueError(
+            f"the factors split the free variables into {len(parts)} unconnected parts, and "
+            f"{loose.size} of them (one holds values[{name!r}][{k - first[name]}]) have neither a "
+            "prior nor a factor reading a fixed variable: their placement relative to the rest "
+            "is not determined; add a prior or fix a variable in each part"
+        )
+
+
 def _free(layout: _Layout, fixed, values) -> jax.Array:
     """(size,) one for each free unknown, zero for the fixed ones."""
     return jnp.concatenate(
@@ -1438,7 +1502,9 @@ def solve(
 
     Raises:
       ValueError: for a factor reading an unknown variable group or rows out of range, a free
-        variable no factor reads, bad shapes, or an unknown linear solver.
+        variable no factor reads, free variables split into unconnected parts of which one
+        has neither a prior nor a factor reading a fixed variable (a single connected part
+        without either keeps the start's gauge), bad shapes, or an unknown linear solver.
     """
     if method not in METHODS:
         raise ValueError(f"method must be one of {METHODS}, got {method!r}")
@@ -1470,6 +1536,7 @@ def solve(
             )
         mask[name] = m
     _check_read(factors, mask)
+    _check_anchored(factors, mask, layout)
     schur = ("schur", "schur_pcg")
     if eliminate is not None and linear_solver not in ("auto", *schur):
         raise ValueError(

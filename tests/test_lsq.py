@@ -171,6 +171,42 @@ def test_solve_rejects_bad_input():
         lsq.solve({"poses": T, "points": np.zeros((2, 3))}, [f])
 
 
+def test_solve_rejects_disconnected_graph_without_anchor():
+    """Two graphs in one problem with nothing tying them together: where one has neither a
+    prior nor a fixed pose, its placement relative to the other is not determined."""
+    rng = np.random.default_rng(11)
+    T, edges, Z, info = _graph(rng, n=5, extra=2)
+    both = np.concatenate([T, T])
+    twice = np.concatenate([edges, edges + 5])
+    f = lsq.between(
+        "poses", twice[:, 0], twice[:, 1], np.concatenate([Z, Z]), np.concatenate([info, info])
+    )
+    prior_0 = lsq.prior("poses", np.array([0]), T[:1], np.eye(6)[None])
+    match = r"2 unconnected parts, and 1 of them \(one holds values\['poses'\]\[5\]\)"
+    with pytest.raises(ValueError, match=r"2 unconnected parts, and 2 of them"):
+        lsq.solve({"poses": both}, [f])
+    with pytest.raises(ValueError, match=match):
+        lsq.solve({"poses": both}, [f, prior_0])
+    fixed = np.zeros(10, bool)
+    fixed[0] = True
+    with pytest.raises(ValueError, match=match):
+        lsq.solve({"poses": both}, [f], fixed={"poses": fixed})
+    # Anchored in each part (a prior in one, a fixed pose in the other): both solved as apart.
+    fixed[5] = True
+    result = lsq.solve({"poses": both}, [f, prior_0], fixed={"poses": fixed})
+    alone = lsq.solve(
+        {"poses": T},
+        [lsq.between("poses", edges[:, 0], edges[:, 1], Z, info)],
+        fixed={"poses": fixed[:5]},
+    )
+    assert bool(result.ok) and bool(alone.ok)
+    np.testing.assert_allclose(result.values["poses"][5:], alone.values["poses"], atol=1e-9)
+    # One connected graph without a prior keeps its gauge where it starts (not an error).
+    assert bool(
+        lsq.solve({"poses": T}, [lsq.between("poses", edges[:, 0], edges[:, 1], Z, info)]).ok
+    )
+
+
 def test_chain_odometry():
     rng = np.random.default_rng(2)
     T, edges, Z, _ = _graph(rng, n=6, extra=3, noise=0.0)
