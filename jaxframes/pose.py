@@ -1,6 +1,8 @@
-"""Camera pose estimation: `pnp` (closed form), `refine` (Levenberg-Marquardt), `align`."""
+"""Camera pose estimation: `pnp` (closed form), `p3p` (minimal), `refine`
+(Levenberg-Marquardt), `align`."""
 
 from ._align import align as align
+from ._p3p import p3p as p3p
 from ._pnp import PnPResult as PnPResult
 from ._pnp import pnp as pnp
 from ._pose import RefineResult as RefineResult
@@ -14,6 +16,7 @@ __all__ = [
     "RefineResult",
     "Status",
     "align",
+    "p3p",
     "pnp",
     "refine",
 ]

@@ -1,0 +1,121 @@
+"""`pose.p3p` (Lambda Twist): the ground truth of noise-free triples, OpenCV's P3P solutions on
+the same triples, and degenerate input."""
+
+from __future__ import annotations
+
+import cv2
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import jaxframes as jf
+
+
+def _triples(rng, n, dtype=np.float64):
+    """n random poses and three camera-frame points about 6 units ahead (their rays within
+    about 20 degrees), with the world points they come from."""
+    R = np.asarray(jf.so3.exp(jnp.asarray(rng.normal(size=(n, 3)))))
+    t = rng.normal(size=(n, 3))
+    X_cam = rng.normal(size=(n, 3, 3)) + np.array([0.0, 0.0, 6.0])
+    X_world = np.einsum("nji,nkj->nki", R, X_cam - t[:, None])
+    T = np.zeros((n, 4, 4))
+    T[:, :3, :3], T[:, :3, 3], T[:, 3, 3] = R, t, 1.0
+    return T, X_world.astype(dtype), X_cam.astype(dtype)
+
+
+def _closest(T_solutions, valid, T):
+    """Per problem, the largest entry error of the valid solution closest to T (inf if none)."""
+    error = np.abs(np.asarray(T_solutions, np.float64) - T[:, None]).max(axis=(-2, -1))
+    return np.where(np.asarray(valid), error, np.inf).min(axis=-1)
+
+
+def _opencv(X_world, X_cam):
+    """OpenCV's P3P solutions, per problem a list of 4x4 poses."""
+    solutions = []
+    for X, P in zip(X_world, X_cam, strict=True):
+        uv = P[:, :2] / P[:, 2:]
+        _, rvecs, tvecs = cv2.solveP3P(X, uv, np.eye(3), None, flags=cv2.SOLVEPNP_P3P)
+        poses = []
+        for r, t in zip(rvecs, tvecs, strict=True):
+            T = np.eye(4)
+            T[:3, :3], T[:3, 3] = cv2.Rodrigues(r)[0], t.ravel()
+            poses.append(T)
+        solutions.append(poses)
+    return solutions
+
+
+def test_noise_free_triples_give_the_true_pose_float64():
+    """At least as exact as OpenCV's P3P on the same 2000 triples."""
+    rng = np.random.default_rng(0)
+    T, X, P = _triples(rng, 2000)
+    error = _closest(*jf.pose.p3p(X, P), T)
+    reference = np.array(
+        [min(np.abs(S - T_k).max() for S in s) for s, T_k in zip(_opencv(X, P), T, strict=True)]
+    )
+    assert np.isfinite(error).all()
+    assert np.median(error) < 1e-13 and np.quantile(error, 0.99) < 1e-10
+    # The worst triples are nearly collinear in the world (the rotation about that line is
+    # ill-conditioned); there OpenCV's error is as large or larger.
+    assert error.max() <= max(reference.max(), 1e-10), (error.max(), reference.max())
+
+
+def test_solutions_match_opencv():
+    rng = np.random.default_rng(1)
+    _, X, P = _triples(rng, 300)
+    ours, valid = (np.asarray(a) for a in jf.pose.p3p(X, P))
+    matched = 0
+    for k, reference in enumerate(_opencv(X, P)):
+        mine = ours[k][valid[k]]
+        for S in reference:
+            assert np.abs(mine - S).max(axis=(-2, -1)).min() < 1e-7
+            matched += 1
+        # Each of ours is one of OpenCV's (ours may repeat a double root).
+        for S in mine:
+            assert min(np.abs(S - R).max() for R in reference) < 1e-7
+    assert matched >= 300
+
+
+def test_float32():
+    """float32 finds the true pose to about 1e-3 on almost every triple (nearly parallel rays
+    leave 1 - cos of their angles few significant digits)."""
+    rng = np.random.default_rng(2)
+    T, X, P = _triples(rng, 2000, np.float32)
+    T_solutions, valid = jf.pose.p3p(X, P)
+    assert T_solutions.dtype == jnp.float32
+    error = _closest(T_solutions, valid, T)
+    assert np.median(error) < 1e-4
+    assert np.mean(error < 1e-2) > 0.99
+
+
+def test_degenerate_and_bad_input():
+    rng = np.random.default_rng(3)
+    T, X, P = _triples(rng, 4)
+    collinear = X.copy()
+    collinear[:, 2] = 0.3 * X[:, 0] + 0.7 * X[:, 1]
+    _, valid = jf.pose.p3p(collinear, P)
+    assert not np.asarray(valid).any()
+    nan = P.copy()
+    nan[0, 1, 0] = np.nan
+    T_solutions, valid = jf.pose.p3p(X, nan)
+    assert not np.asarray(valid)[0].any() and np.asarray(valid)[1:].any(axis=-1).all()
+    assert np.isfinite(np.asarray(T_solutions)).all()
+    coincident = X.copy()
+    coincident[:, 1] = X[:, 0]
+    assert not np.asarray(jf.pose.p3p(coincident, P)[1]).any()
+    with pytest.raises(ValueError, match=r"points_world must have shape \(\.\.\., 3, 3\)"):
+        jf.pose.p3p(X[:, :2], P)
+    with pytest.raises(ValueError, match="batch dimensions do not broadcast"):
+        jf.pose.p3p(X[:3], P)
+
+
+def test_jit_vmap_and_broadcasting():
+    rng = np.random.default_rng(4)
+    T, X, P = _triples(rng, 6)
+    direct = jf.pose.p3p(X, P)
+    jitted = jax.jit(jax.vmap(jf.pose.p3p))(X, P)
+    for a, b in zip(direct, jitted, strict=True):
+        np.testing.assert_allclose(np.asarray(a), np.asarray(b), atol=1e-12)
+    # One set of world points against a (2, 6) batch of bearings.
+    T_b, valid_b = jf.pose.p3p(X[0], np.stack([P, P]))
+    assert T_b.shape == (2, 6, 4, 4, 4) and valid_b.shape == (2, 6, 4)
