@@ -12,6 +12,7 @@ linear least squares for the fixed rotation.
 from __future__ import annotations
 
 import dataclasses
+import math
 
 import jax
 import jax.numpy as jnp
@@ -151,6 +152,48 @@ def _pnp_one(K, P, uv, mask, distortion):
     return PnPResult(T, planar, ok, status)
 
 
+def _correspondences(solver: str, K, points_world, pixels, mask, distortion):
+    """The checked 3D-2D inputs of `solver` (`pnp`, `ransac`), broadcast to one batch and
+    flattened: `(batch, (K, P, uv, mask, distortion))` with (B, ...) arrays of one float
+    dtype (distortion None if not given) and the batch shape to restore."""
+    named = dict(K=K, points_world=points_world, pixels=pixels)
+    if distortion is not None:
+        named["distortion"] = distortion
+    arrays = dict(zip(named, as_float_arrays(**named), strict=True))
+    K, P, uv = arrays["K"], arrays["points_world"], arrays["pixels"]
+    dist = arrays.get("distortion")
+    check_trailing_shape(K, "K", (3, 3))
+    check_trailing_shape(P, "points_world", (3,))
+    check_trailing_shape(uv, "pixels", (2,))
+    if dist is not None:
+        _distortion_arg(dist)
+    if P.ndim < 2 or uv.ndim < 2 or P.shape[-2] != uv.shape[-2]:
+        raise ValueError(
+            "points_world (..., N, 3) and pixels (..., N, 2) must have the same N, got "
+            f"{tuple(P.shape)} and {tuple(uv.shape)}"
+        )
+    n = P.shape[-2]
+    if n < 4:
+        raise ValueError(
+            f"{solver} needs at least 4 points per problem, got N = {n} {tuple(P.shape)}"
+        )
+    mask = jnp.ones(P.shape[:-1], bool) if mask is None else jnp.asarray(check_mask(mask, n))
+    parts = [K.shape[:-2], P.shape[:-2], uv.shape[:-2], mask.shape[:-1]]
+    if dist is not None:
+        parts.append(dist.shape[:-1])
+    batch = jnp.broadcast_shapes(*parts)
+    size = math.prod(batch)
+    dtype = jnp.result_type(*arrays.values())
+
+    def flat(a, core):
+        tail = a.shape[a.ndim - core :]
+        return jnp.broadcast_to(a, batch + tail).reshape((size,) + tail)
+
+    K, P, uv = (flat(jnp.asarray(a, dtype), 2) for a in (K, P, uv))
+    dist = None if dist is None else flat(jnp.asarray(dist, dtype), 1)
+    return batch, (K, P, uv, flat(mask, 1), dist)
+
+
 def pnp(
     K: ArrayLike,
     points_world: ArrayLike,
@@ -185,44 +228,14 @@ def pnp(
       TypeError: a boolean, complex or non-numeric array argument, or a mask that is not
         boolean.
     """
-    named = dict(K=K, points_world=points_world, pixels=pixels)
-    if distortion is not None:
-        named["distortion"] = distortion
-    arrays = dict(zip(named, as_float_arrays(**named), strict=True))
-    K, P, uv = arrays["K"], arrays["points_world"], arrays["pixels"]
-    dist = arrays.get("distortion")
-    check_trailing_shape(K, "K", (3, 3))
-    check_trailing_shape(P, "points_world", (3,))
-    check_trailing_shape(uv, "pixels", (2,))
-    if dist is not None:
-        _distortion_arg(dist)
-    if P.ndim < 2 or uv.ndim < 2 or P.shape[-2] != uv.shape[-2]:
-        raise ValueError(
-            "points_world (..., N, 3) and pixels (..., N, 2) must have the same N, got "
-            f"{tuple(P.shape)} and {tuple(uv.shape)}"
-        )
-    n = P.shape[-2]
-    if n < 4:
-        raise ValueError(f"pnp needs at least 4 points per problem, got N = {n} {tuple(P.shape)}")
-    mask = jnp.ones(P.shape[:-1], bool) if mask is None else jnp.asarray(check_mask(mask, n))
-    parts = [K.shape[:-2], P.shape[:-2], uv.shape[:-2], mask.shape[:-1]]
-    if dist is not None:
-        parts.append(dist.shape[:-1])
-    batch = jnp.broadcast_shapes(*parts)
-    size = 1
-    for d in batch:
-        size *= d
-
-    def flat(a, core):
-        tail = a.shape[a.ndim - core :]
-        return jnp.broadcast_to(a, batch + tail).reshape((size,) + tail)
-
+    batch, (K, P, uv, mask, dist) = _correspondences(
+        "pnp", K, points_world, pixels, mask, distortion
+    )
     if dist is None:
         solve = jax.vmap(lambda K_, P_, uv_, mask_: _pnp_one(K_, P_, uv_, mask_, None))
+        args = (K, P, uv, mask)
     else:
         solve = jax.vmap(_pnp_one)
-    args = (flat(K, 2), flat(P, 2), flat(uv, 2), flat(mask, 1))
-    if dist is not None:
-        args = args + (flat(dist, 1),)
+        args = (K, P, uv, mask, dist)
     result = solve(*jax.lax.stop_gradient(args))
     return jax.tree_util.tree_map(lambda a: a.reshape(batch + a.shape[1:]), result)

@@ -49,10 +49,11 @@ LOSSES = ("l2", "huber", "cauchy")
 
 
 class Status(enum.IntEnum):
-    """Why `pnp` or `refine` stopped, per problem (`PnPResult.status`, `RefineResult.status`).
+    """Why `pnp`, `ransac` or `refine` stopped, per problem (their results' `status`).
 
-    One vocabulary for both solvers: a code means the same condition in each. A result is
-    usable (its `ok` is true) for `SUCCESS` (pnp) and the `CONVERGED_*` codes (refine).
+    One vocabulary for the solvers: a code means the same condition in each. A result is
+    usable (its `ok` is true) for `SUCCESS` (pnp, ransac) and the `CONVERGED_*` codes
+    (refine).
     """
 
     #: pnp: a pose was found with every usable point in front of the camera.
@@ -82,6 +83,8 @@ class Status(enum.IntEnum):
     #: determined by the data (refine: the second principal spread is below 1/1000 of the
     #: first; pnp: the second principal variance is below `sqrt(eps)` of the first).
     DEGENERATE = 8
+    #: ransac: no pose agrees with `min_inliers` points (for instance all are outliers).
+    TOO_FEW_INLIERS = 9
 
 
 # The codes of a usable result (`ok`), in pnp and refine.

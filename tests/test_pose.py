@@ -774,6 +774,7 @@ def test_pnp_and_refine_share_one_status_vocabulary(pnp_scenes):
         "INVALID_INPUT": 6,
         "POINTS_BEHIND": 7,
         "DEGENERATE": 8,
+        "TOO_FEW_INLIERS": 9,
     }
     assert not hasattr(pose, "PnPStatus")
     for result_type in (pose.RefineResult, pose.PnPResult):

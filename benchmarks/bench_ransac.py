@@ -1,0 +1,168 @@
+"""Absolute pose with outliers: jaxframes' `pose.ransac` against OpenCV's `solvePnPRansac`
+(AP3P) and COLMAP's LO-RANSAC (`pycolmap.estimate_and_refine_absolute_pose`), one process.
+
+    python benchmarks/bench_ransac.py                      # 100 problems per outlier ratio
+    python benchmarks/bench_ransac.py --problems 1000 --ratios 0.5 0.9
+
+Problems: 200 points at depths 4-8 over a 640x480 image (f = 600 px), 1 px noise, the outliers
+uniform over the image; the inlier threshold 4 px for all three; success = rotation error
+below 1 degree. jaxframes solves all problems of a ratio in one batched call (float32, JAX's
+default, and float64), warm (compile timed apart); OpenCV and COLMAP loop over them.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import cv2
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pycolmap
+
+import jaxframes as jf
+
+jax.config.update("jax_enable_x64", True)
+K = np.array([[600.0, 0.0, 320.0], [0.0, 600.0, 240.0], [0.0, 0.0, 1.0]])
+N = 200
+THRESHOLD = 4.0
+
+
+def problems(count: int, outliers: float, seed: int = 0):
+    """(T, X, uv, inlier) for `count` problems; the first `outliers * N` pixels are outliers."""
+    rng = np.random.default_rng(seed)
+    R = np.asarray(jf.so3.exp(jnp.asarray(0.3 * rng.normal(size=(count, 3)))))
+    t = 0.5 * rng.normal(size=(count, 3))
+    uv = rng.uniform([0, 0], [640, 480], size=(count, N, 2))
+    depth = rng.uniform(4, 8, size=(count, N))
+    X_cam = np.concatenate([(uv - K[:2, 2]) / 600 * depth[..., None], depth[..., None]], -1)
+    X = np.einsum("bji,bnj->bni", R, X_cam - t[:, None])
+    pixels = uv + rng.normal(size=uv.shape)
+    bad = int(outliers * N)
+    pixels[:, :bad] = rng.uniform([0, 0], [640, 480], size=(count, bad, 2))
+    T = np.zeros((count, 4, 4))
+    T[:, :3, :3], T[:, :3, 3], T[:, 3, 3] = R, t, 1.0
+    return T, X, pixels, np.arange(N) >= bad
+
+
+def _errors(T_est, T):
+    R = T_est[..., :3, :3] @ np.swapaxes(T[..., :3, :3], -1, -2)
+    angle = np.degrees(np.arccos(np.clip((np.trace(R, axis1=-2, axis2=-1) - 1) / 2, -1, 1)))
+    return angle, np.linalg.norm(T_est[..., :3, 3] - T[..., :3, 3], axis=-1)
+
+
+def _row(who, T_est, found, inliers, truth, T, seconds, compile_s=None):
+    angle, translation = _errors(T_est, T)
+    success = found & (angle < 1.0)
+    true = np.broadcast_to(truth, inliers.shape)
+    hits = (inliers & true).sum()
+    return {
+        "who": who,
+        "success": success.mean(),
+        "rot_deg": np.median(np.where(found, angle, np.inf)),
+        "trans": np.median(np.where(found, translation, np.inf)),
+        "recall": hits / max(true.sum(), 1),
+        "precision": hits / max(inliers.sum(), 1),
+        "ms": 1e3 * seconds / len(T),
+        "compile_s": compile_s,
+    }
+
+
+def run_jaxframes(dtype, T, X, uv, truth, repeats):
+    args = (K.astype(dtype), X.astype(dtype), uv.astype(dtype))
+    key = jax.random.key(0)
+    start = time.perf_counter()
+    jax.block_until_ready(jf.pose.ransac(*args, key=key, threshold=THRESHOLD))
+    first = time.perf_counter() - start
+    best = np.inf
+    for _ in range(repeats):
+        start = time.perf_counter()
+        result = jax.block_until_ready(jf.pose.ransac(*args, key=key, threshold=THRESHOLD))
+        best = min(best, time.perf_counter() - start)
+    T_est = np.asarray(result.T_cam_world, np.float64)
+    name = f"jaxframes ransac {np.dtype(dtype).name}, batched"
+    return _row(
+        name, T_est, np.asarray(result.ok), np.asarray(result.inliers), truth, T, best, first - best
+    )
+
+
+def run_opencv(T, X, uv, truth):
+    T_est, found, inliers = (
+        np.tile(np.eye(4), (len(T), 1, 1)),
+        np.zeros(len(T), bool),
+        np.zeros(uv.shape[:2], bool),
+    )
+    start = time.perf_counter()
+    for k in range(len(T)):
+        ok, r, t, idx = cv2.solvePnPRansac(
+            X[k],
+            uv[k],
+            K,
+            None,
+            iterationsCount=10000,
+            reprojectionError=THRESHOLD,
+            confidence=0.9999,
+            flags=cv2.SOLVEPNP_AP3P,
+        )
+        if ok:
+            T_est[k, :3, :3], T_est[k, :3, 3] = cv2.Rodrigues(r)[0], t.ravel()
+            found[k] = True
+            inliers[k, idx.ravel()] = True
+    seconds = time.perf_counter() - start
+    return _row("OpenCV solvePnPRansac AP3P, a loop", T_est, found, inliers, truth, T, seconds)
+
+
+def run_colmap(T, X, uv, truth):
+    # COLMAP puts the centre of the top-left pixel at (0.5, 0.5).
+    camera = pycolmap.Camera(
+        model="PINHOLE", width=640, height=480, params=[600, 600, 320.5, 240.5]
+    )
+    options = pycolmap.AbsolutePoseEstimationOptions()
+    options.ransac.max_error = THRESHOLD
+    T_est, found, inliers = (
+        np.tile(np.eye(4), (len(T), 1, 1)),
+        np.zeros(len(T), bool),
+        np.zeros(uv.shape[:2], bool),
+    )
+    start = time.perf_counter()
+    for k in range(len(T)):
+        result = pycolmap.estimate_and_refine_absolute_pose(uv[k] + 0.5, X[k], camera, options)
+        if result is not None:
+            T_est[k, :3, :] = result["cam_from_world"].matrix()
+            found[k] = True
+            inliers[k] = np.asarray(result["inlier_mask"])
+    seconds = time.perf_counter() - start
+    return _row(
+        "COLMAP estimate_and_refine_absolute_pose, a loop", T_est, found, inliers, truth, T, seconds
+    )
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--problems", type=int, default=100)
+    parser.add_argument("--ratios", type=float, nargs="+", default=[0.0, 0.5, 0.8, 0.9])
+    parser.add_argument("--repeats", type=int, default=2)
+    args = parser.parse_args()
+    print(f"{args.problems} problems per ratio, {jax.devices()[0].device_kind}")
+    columns = "outliers | solver | success | rot err deg (median) | trans err (median) | recall"
+    print(f"| {columns} | precision | ms/problem | compile s |")
+    print("| ---: | --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: |")
+    for ratio in args.ratios:
+        T, X, uv, truth = problems(args.problems, ratio)
+        rows = [run_jaxframes(np.float32, T, X, uv, truth, args.repeats)]
+        rows.append(run_jaxframes(np.float64, T, X, uv, truth, args.repeats))
+        rows.append(run_opencv(T, X, uv, truth))
+        rows.append(run_colmap(T, X, uv, truth))
+        for r in rows:
+            compile_s = "-" if r["compile_s"] is None else f"{r['compile_s']:.1f}"
+            print(
+                f"| {ratio:.0%} | {r['who']} | {r['success']:.0%} | {r['rot_deg']:.4f} | "
+                f"{r['trans']:.5f} | {r['recall']:.3f} | {r['precision']:.3f} | "
+                f"{r['ms']:.2f} | {compile_s} |",
+                flush=True,
+            )
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,274 @@
+"""Absolute pose from correspondences with outliers: LO-RANSAC over P3P hypotheses.
+
+Each step draws a batch of minimal samples (three distinct usable points) from a `jax.random`
+key, solves each by `p3p` (up to four poses), and scores every pose on every point with the
+MSAC cost `sum_i min(e_i^2, threshold^2)` (Torr and Zisserman 2000; a point behind the camera
+costs `threshold^2`). The search stops once the best pose's inlier ratio `w` makes a sample of
+three inliers likely enough: after `log(1 - confidence) / log(1 - w^3)` samples (Fischler and
+Bolles 1981), or at `max_rounds`. The best pose is then refined by `refine` on its inliers and
+its inliers recomputed, `local_rounds` times (the local optimisation of Chum, Matas and Kittler
+2003, run once on the winner).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import math
+
+import jax
+import jax.numpy as jnp
+from jax.typing import ArrayLike
+
+from ._camera import _project, _undistort
+from ._p3p import _p3p
+from ._pnp import _correspondences
+from ._pose import Status, _collinear, _ok, _problem, refine
+
+__all__ = ["RansacResult", "ransac"]
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class RansacResult:
+    """The outcome of `ransac` (leading batch axes `...`).
+
+    Attributes:
+      T_cam_world: (..., 4, 4) world-to-camera poses (identity where no pose was found).
+      inliers: (..., N) bool, the points within `threshold` pixels of the final pose's
+        projections (masked-out points never).
+      num_inliers: (...) int32 their number.
+      rounds: (...) int32 minimal samples drawn.
+      ok: (...) bool, true where the pose is usable: `status == Status.SUCCESS`.
+      status: (...) int32 `pose.Status` codes: SUCCESS, TOO_FEW_POINTS, INVALID_INPUT,
+        DEGENERATE, TOO_FEW_INLIERS, or the code of a failed final refinement.
+    """
+
+    T_cam_world: jax.Array
+    inliers: jax.Array
+    num_inliers: jax.Array
+    rounds: jax.Array
+    ok: jax.Array
+    status: jax.Array
+
+
+# Each step scores its poses on _PREVIEW random usable points first (drawn with replacement)
+# and only the _FINALISTS best on all points: a pose from an all-inlier sample still wins its
+# preview unless none of the drawn points is an inlier (at 10 % inliers, 0.9^32 = 3 %).
+_PREVIEW = 32
+_FINALISTS = 8
+
+
+@dataclasses.dataclass(frozen=True)
+class _Options:
+    threshold: float
+    confidence: float
+    max_rounds: int
+    samples_per_step: int
+    min_inliers: int
+    local_rounds: int
+
+
+def _bearings(K: jax.Array, uv: jax.Array, dist: jax.Array | None) -> jax.Array:
+    """(N, 3) camera-frame rays `(x, y, 1)` of one problem's (N, 2) pixels."""
+    y = (uv[..., 1] - K[1, 2]) / K[1, 1]
+    x = (uv[..., 0] - K[0, 2] - K[0, 1] * y) / K[0, 0]
+    xy = jnp.stack([x, y], axis=-1)
+    if dist is not None:
+        xy = _undistort(xy, dist, 20)
+    return jnp.concatenate([xy, jnp.ones_like(xy[..., :1])], axis=-1)
+
+
+def _errors(K, T, P, uv, dist) -> jax.Array:
+    """(H, N) squared reprojection errors of (H, 4, 4) poses on one problem's (N,) points,
+    infinite behind the camera."""
+    p = jnp.einsum("hij,nj->hni", T[:, :3, :3], P) + T[:, None, :3, 3]
+    pixels = _project(K, p, dist)
+    e2 = jnp.sum((pixels - uv[None]) ** 2, axis=-1)
+    return jnp.where(jnp.isnan(e2), jnp.inf, e2)
+
+
+def _msac(e2: jax.Array, usable: jax.Array, threshold: float) -> jax.Array:
+    return jnp.sum(jnp.where(usable, jnp.minimum(e2, threshold * threshold), 0.0), axis=-1)
+
+
+def _distinct_triples(key: jax.Array, n: jax.Array, count: int) -> jax.Array:
+    """(count, 3) uniformly drawn triples of distinct integers in [0, n), n >= 3."""
+    u = jax.random.uniform(key, (count, 3))
+    nf = n.astype(u.dtype)
+    i0 = jnp.minimum((u[:, 0] * nf).astype(jnp.int32), n - 1)
+    i1 = jnp.minimum((u[:, 1] * (nf - 1)).astype(jnp.int32), n - 2)
+    i1 = i1 + (i1 >= i0).astype(jnp.int32)
+    i2 = jnp.minimum((u[:, 2] * (nf - 2)).astype(jnp.int32), n - 3)
+    lo, hi = jnp.minimum(i0, i1), jnp.maximum(i0, i1)
+    i2 = i2 + (i2 >= lo).astype(jnp.int32)
+    i2 = i2 + (i2 >= hi).astype(jnp.int32)
+    return jnp.stack([i0, i1, i2], axis=-1)
+
+
+def _required_rounds(inliers: jax.Array, n: jax.Array, confidence: float) -> jax.Array:
+    """Samples after which one all-inlier sample was drawn with `confidence`, given the
+    inlier ratio `inliers / n` (float; inf where no inlier is known)."""
+    w = inliers.astype(jnp.float32) / jnp.maximum(n, 1).astype(jnp.float32)
+    miss = 1 - w * w * w
+    rounds = math.log(1 - confidence) / jnp.log(jnp.where(miss > 0, miss, 0.5))
+    return jnp.where(miss > 0, jnp.where(miss < 1, rounds, jnp.inf), 0.0)
+
+
+def _search(options: _Options, K, P, uv, usable, dist, key):
+    """One problem's sampling loop: the best pose by MSAC cost and the samples drawn."""
+    n = jnp.sum(usable, dtype=jnp.int32)
+    order = jnp.argsort(~usable, stable=True)  # the usable points first
+    rays = _bearings(K, uv, dist)
+    eye = jnp.eye(4, dtype=P.dtype)
+
+    def cond(state):
+        _, rounds, _, _, required = state
+        return (rounds < options.max_rounds) & (rounds.astype(jnp.float32) < required) & (n >= 4)
+
+    def body(state):
+        key, rounds, best_cost, best_T, required = state
+        key, sub, probe = jax.random.split(key, 3)
+        triples = order[_distinct_triples(sub, n, options.samples_per_step)]
+        T, valid = _p3p(P[triples], rays[triples])
+        T, valid = T.reshape(-1, 4, 4), valid.reshape(-1)
+        # A preview on a random subset of the points, then the most promising poses on all.
+        subset = order[jax.random.randint(probe, (_PREVIEW,), 0, jnp.maximum(n, 1))]
+        preview = _errors(K, T, P[subset], uv[subset], dist)
+        preview = _msac(preview, jnp.ones(_PREVIEW, bool), options.threshold)
+        _, top = jax.lax.top_k(-jnp.where(valid, preview, jnp.inf), _FINALISTS)
+        T, valid = T[top], valid[top]
+        e2 = _errors(K, T, P, uv, dist)
+        cost = jnp.where(valid, _msac(e2, usable, options.threshold), jnp.inf)
+        k = jnp.argmin(cost)
+        better = cost[k] < best_cost
+        best_cost = jnp.where(better, cost[k], best_cost)
+        best_T = jnp.where(better, T[k], best_T)
+        count = jnp.sum(usable & (e2[k] < options.threshold**2), dtype=jnp.int32)
+        required = jnp.where(better, _required_rounds(count, n, options.confidence), required)
+        return key, rounds + options.samples_per_step, best_cost, best_T, required
+
+    inf = jnp.asarray(jnp.inf, P.dtype)
+    state = (key, jnp.int32(0), inf, eye, jnp.asarray(jnp.inf, jnp.float32))
+    _, rounds, best_cost, best_T, _ = jax.lax.while_loop(cond, body, state)
+    return best_T, jnp.isfinite(best_cost), rounds
+
+
+def _inliers(options: _Options, K, T, P, uv, usable, dist) -> jax.Array:
+    """(B, N) the points within the threshold of (B, 4, 4) poses."""
+    e2 = jax.vmap(_errors)(K, T[:, None], P, uv, dist)[:, 0]
+    return usable & (e2 < options.threshold**2)
+
+
+@functools.partial(jax.jit, static_argnums=(0,))
+def _ransac_flat(options: _Options, K, P, uv, mask, dist, key) -> RansacResult:
+    """`ransac` on (B, ...) inputs."""
+    finite = jnp.all(jnp.isfinite(P), axis=-1) & jnp.all(jnp.isfinite(uv), axis=-1)
+    usable = mask & finite
+    invalid = jnp.any(mask & ~finite, axis=-1) | ~jnp.all(jnp.isfinite(K), axis=(-2, -1))
+    if dist is not None:
+        invalid = invalid | ~jnp.all(jnp.isfinite(dist), axis=-1)
+    ones = jnp.ones(P.shape[0], P.dtype)
+    degenerate = _collinear(_problem(K, P, uv, usable, dist, ones))
+    keys = jax.random.split(key, P.shape[0])
+    search = functools.partial(_search, options)
+    if dist is None:
+
+        def search_undistorted(K, P, uv, usable, key):
+            return search(K, P, uv, usable, None, key)
+
+        T, found, rounds = jax.vmap(search_undistorted)(K, P, uv, usable, keys)
+    else:
+        T, found, rounds = jax.vmap(search)(K, P, uv, usable, dist, keys)
+    inliers = _inliers(options, K, T, P, uv, usable, dist)
+    refined_ok = jnp.ones_like(found)
+    refined_status = jnp.zeros(P.shape[0], jnp.int32)
+    for _ in range(options.local_rounds):
+        result = refine(K, T, P, uv, mask=inliers, distortion=dist)
+        T = jnp.where(result.ok[:, None, None], result.T_cam_world, T)
+        refined_ok, refined_status = result.ok, result.status
+        inliers = _inliers(options, K, T, P, uv, usable, dist)
+    count = jnp.sum(inliers, axis=-1, dtype=jnp.int32)
+    n = jnp.sum(usable, axis=-1, dtype=jnp.int32)
+    status = jnp.full(P.shape[0], Status.SUCCESS, jnp.int32)
+    status = jnp.where(refined_ok, status, refined_status)
+    status = jnp.where(~found | (count < options.min_inliers), Status.TOO_FEW_INLIERS, status)
+    status = jnp.where(degenerate, Status.DEGENERATE, status)
+    status = jnp.where(n < 4, Status.TOO_FEW_POINTS, status)
+    status = jnp.where(invalid, Status.INVALID_INPUT, status)
+    ok = _ok(status)
+    T = jnp.where(ok[:, None, None], T, jnp.eye(4, dtype=T.dtype))
+    return RansacResult(T, inliers & ok[:, None], jnp.where(ok, count, 0), rounds, ok, status)
+
+
+def ransac(
+    K: ArrayLike,
+    points_world: ArrayLike,
+    pixels: ArrayLike,
+    *,
+    key: jax.Array,
+    mask: ArrayLike | None = None,
+    distortion: ArrayLike | None = None,
+    threshold: float = 4.0,
+    confidence: float = 0.9999,
+    max_rounds: int = 10000,
+    samples_per_step: int = 64,
+    min_inliers: int = 6,
+    local_rounds: int = 2,
+) -> RansacResult:
+    """A camera pose from 3D-2D correspondences with outliers (LO-RANSAC over `p3p`).
+
+    The counterpart of OpenCV's `solvePnPRansac` and COLMAP's `estimate_absolute_pose`,
+    batched: every leading axis is a separate problem, each with its own stream of samples
+    from `key` (the same key gives the same result). Samples are drawn `samples_per_step` at
+    a time and their up to four poses each scored in one vectorised pass; the best pose by the
+    MSAC cost is refined by `refine` on its inliers (module docstring). Gradients flow through
+    that final refinement with the inlier set held.
+
+    Args:
+      K: (..., 3, 3) intrinsics, pixels.
+      points_world: (..., N, 3) world points, N >= 4.
+      pixels: (..., N, 2) their observed pixels.
+      key: a `jax.random` key.
+      mask: optional (..., N) booleans; false entries (padding) are ignored.
+      distortion: optional (..., 4 | 5 | 8) OpenCV coefficients.
+      threshold: the inlier threshold on the reprojection error, pixels.
+      confidence: the probability of having drawn one all-inlier sample when the search
+        stops early.
+      max_rounds: the most samples per problem (rounded up to whole steps).
+      samples_per_step: samples drawn and scored together.
+      min_inliers: the fewest inliers of a usable pose (fewer: TOO_FEW_INLIERS).
+      local_rounds: refinements on the inliers after the search.
+
+    Returns:
+      A `RansacResult`. Fewer than 4 usable points (TOO_FEW_POINTS), non-finite unmasked
+      input (INVALID_INPUT), collinear points (DEGENERATE), no pose that enough points agree
+      with (TOO_FEW_INLIERS, for instance all outliers) and a failed refinement (its status)
+      leave `ok` false and an identity pose.
+
+    Raises:
+      ValueError: bad shapes or options, N < 4, batch axes that do not broadcast.
+      TypeError: a non-float array argument or a mask that is not boolean.
+    """
+    batch, (K_, P, uv, mask_, dist) = _correspondences(
+        "ransac", K, points_world, pixels, mask, distortion
+    )
+    if not threshold > 0 or not 0 < confidence < 1:
+        raise ValueError(
+            f"threshold must be > 0 and confidence in (0, 1), got {threshold}, {confidence}"
+        )
+    if min(max_rounds, samples_per_step, min_inliers) < 1 or local_rounds < 0:
+        raise ValueError(
+            "max_rounds, samples_per_step and min_inliers must be >= 1 and local_rounds >= 0, "
+            f"got {max_rounds}, {samples_per_step}, {min_inliers}, {local_rounds}"
+        )
+    options = _Options(
+        float(threshold),
+        float(confidence),
+        int(max_rounds),
+        int(samples_per_step),
+        int(min_inliers),
+        int(local_rounds),
+    )
+    result = _ransac_flat(options, K_, P, uv, mask_, dist, key)
+    return jax.tree_util.tree_map(lambda a: a.reshape(batch + a.shape[1:]), result)

@@ -1,0 +1,147 @@
+"""`pose.ransac`: poses from correspondences with outliers against the truth and OpenCV's
+`solvePnPRansac`, reproducibility, and every way the input can defeat it (one batch, one
+compile)."""
+
+from __future__ import annotations
+
+import cv2
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import jaxframes as jf
+from jaxframes.pose import Status
+
+N = 200
+K = np.array([[600.0, 0.0, 320.0], [0.0, 600.0, 240.0], [0.0, 0.0, 1.0]])
+
+
+def _scene(rng, outliers):
+    """A pose, N world points seen at depths 4-8 over a 640x480 image with 1 px noise, and
+    the first `outliers * N` pixels replaced by uniform ones."""
+    R = np.asarray(jf.so3.exp(jnp.asarray(0.3 * rng.normal(size=3))))
+    t = 0.5 * rng.normal(size=3)
+    uv = rng.uniform([0, 0], [640, 480], size=(N, 2))
+    depth = rng.uniform(4, 8, size=N)
+    X_cam = np.concatenate([(uv - K[:2, 2]) / 600 * depth[:, None], depth[:, None]], axis=-1)
+    X = (X_cam - t) @ R
+    pixels = uv + rng.normal(size=uv.shape)
+    bad = int(outliers * N)
+    pixels[:bad] = rng.uniform([0, 0], [640, 480], size=(bad, 2))
+    T = np.eye(4)
+    T[:3, :3], T[:3, 3] = R, t
+    return T, X, pixels, np.arange(N) >= bad
+
+
+@pytest.fixture(scope="module")
+def batch():
+    """Eight problems: four solvable ones (0, 50, 80 % outliers, and 50 % with masked NaN
+    rows), then all outliers, collinear points, an unmasked NaN pixel, three usable points."""
+    rng = np.random.default_rng(0)
+    scenes = [_scene(rng, r) for r in (0.0, 0.5, 0.8, 0.5, 1.0, 0.3, 0.3, 0.3)]
+    T, X, uv, truth = (np.stack(a) for a in zip(*scenes, strict=True))
+    mask = np.ones((8, N), bool)
+    mask[3, :20] = False
+    uv[3, :20] = np.nan
+    line = rng.normal(size=3)
+    X[5] = np.linspace(-1, 1, N)[:, None] * line + X[5, :1]
+    uv[5] = np.asarray(jf.camera.project(K, X[5] @ T[5, :3, :3].T + T[5, :3, 3]))
+    uv[6, 100, 0] = np.nan
+    mask[7, 3:] = False
+    result = jf.pose.ransac(K, X, uv, key=jax.random.key(0), mask=mask)
+    return T, X, uv, truth, mask, result
+
+
+def _rotation_error_deg(A, B):
+    R = np.asarray(A)[..., :3, :3] @ np.swapaxes(np.asarray(B)[..., :3, :3], -1, -2)
+    return np.degrees(np.arccos(np.clip((np.trace(R, axis1=-2, axis2=-1) - 1) / 2, -1, 1)))
+
+
+def test_solvable_problems_find_the_pose_and_the_inliers(batch):
+    T, X, uv, truth, mask, result = batch
+    solvable = slice(0, 4)
+    assert np.asarray(result.ok)[solvable].all(), np.asarray(result.status)
+    assert (_rotation_error_deg(result.T_cam_world, T)[solvable] < 0.5).all()
+    t_error = np.linalg.norm(
+        np.asarray(result.T_cam_world)[solvable, :3, 3] - T[solvable, :3, 3], axis=-1
+    )
+    assert (t_error < 0.05).all()
+    inliers = np.asarray(result.inliers)[solvable]
+    true = truth[solvable] & mask[solvable]
+    recall = (inliers & true).sum() / true.sum()
+    precision = (inliers & true).sum() / inliers.sum()
+    assert recall > 0.97 and precision > 0.97, (recall, precision)
+    np.testing.assert_array_equal(np.asarray(result.num_inliers)[solvable], inliers.sum(-1))
+    assert not inliers[3, :20].any()  # masked rows are never inliers
+    # The adaptive stop: one step (64 samples) without outliers, more at 80 %.
+    rounds = np.asarray(result.rounds)
+    assert rounds[0] == 64 and rounds[2] > rounds[1] >= 64
+
+
+def test_failures_report_a_status_and_no_pose(batch):
+    *_, result = batch
+    status = np.asarray(result.status)[4:]
+    expected = [
+        Status.TOO_FEW_INLIERS,
+        Status.DEGENERATE,
+        Status.INVALID_INPUT,
+        Status.TOO_FEW_POINTS,
+    ]
+    np.testing.assert_array_equal(status, expected)
+    assert not np.asarray(result.ok)[4:].any()
+    np.testing.assert_array_equal(
+        np.asarray(result.T_cam_world)[4:], np.broadcast_to(np.eye(4), (4, 4, 4))
+    )
+    assert not np.asarray(result.inliers)[4:].any() and not np.asarray(result.num_inliers)[4:].any()
+
+
+def test_matches_opencv_solvepnpransac(batch):
+    """OpenCV's AP3P RANSAC (its own LM refinement on the inliers) on the solvable problems:
+    our rotation error is no larger than about OpenCV's."""
+    T, X, uv, _, mask, result = batch
+    ours = _rotation_error_deg(result.T_cam_world, T)[:4]
+    theirs = []
+    for k in range(4):
+        use = mask[k]
+        ok, r, t, _ = cv2.solvePnPRansac(
+            X[k, use],
+            uv[k, use],
+            K,
+            None,
+            iterationsCount=10000,
+            reprojectionError=4.0,
+            confidence=0.9999,
+            flags=cv2.SOLVEPNP_AP3P,
+        )
+        assert ok
+        theirs.append(_rotation_error_deg(cv2.Rodrigues(r)[0], T[k]))
+    assert np.median(ours) <= 1.25 * np.median(theirs) + 1e-3, (ours, theirs)
+
+
+def test_same_key_same_result_and_batch_axes(batch):
+    T, X, uv, _, mask, result = batch
+    again = jf.pose.ransac(K, X, uv, key=jax.random.key(0), mask=mask)
+    for a, b in zip(
+        jax.tree_util.tree_leaves(result), jax.tree_util.tree_leaves(again), strict=True
+    ):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    other = jf.pose.ransac(K, X, uv, key=jax.random.key(1), mask=mask)
+    assert np.asarray(other.ok)[:4].all()
+    assert _rotation_error_deg(other.T_cam_world, T)[:4].max() < 0.5
+
+
+def test_bad_arguments():
+    rng = np.random.default_rng(1)
+    _, X, uv, _ = _scene(rng, 0.0)
+    key = jax.random.key(0)
+    with pytest.raises(ValueError, match="at least 4 points"):
+        jf.pose.ransac(K, X[:3], uv[:3], key=key)
+    with pytest.raises(ValueError, match="same N"):
+        jf.pose.ransac(K, X, uv[:-1], key=key)
+    with pytest.raises(ValueError, match="threshold must be > 0"):
+        jf.pose.ransac(K, X, uv, key=key, threshold=0.0)
+    with pytest.raises(ValueError, match="max_rounds"):
+        jf.pose.ransac(K, X, uv, key=key, max_rounds=0)
+    with pytest.raises(TypeError):
+        jf.pose.ransac(K, X, uv, key=key, mask=np.ones(N))
