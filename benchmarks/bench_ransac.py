@@ -155,7 +155,9 @@ def main() -> None:
         rows.append(run_opencv(T, X, uv, truth))
         rows.append(run_colmap(T, X, uv, truth))
         for r in rows:
-            compile_s = "-" if r["compile_s"] is None else f"{r['compile_s']:.1f}"
+            # Later ratios reuse the first one's compiled program.
+            cached = r["compile_s"] is None or r["compile_s"] < 0.5
+            compile_s = "-" if cached else f"{r['compile_s']:.1f}"
             print(
                 f"| {ratio:.0%} | {r['who']} | {r['success']:.0%} | {r['rot_deg']:.4f} | "
                 f"{r['trans']:.5f} | {r['recall']:.3f} | {r['precision']:.3f} | "
