@@ -1,18 +1,21 @@
-"""Camera pose refinement: correspondences -> pnp -> robust Levenberg-Marquardt, and Adam.
+"""Camera pose from correspondences with outliers: ransac -> robust Levenberg-Marquardt.
 
 With no arguments it builds a deterministic synthetic scene (a 640x480 camera, 100 points 4-8 m
-in front of it, 1 px pixel noise, 10% gross outliers), then
+in front of it, 1 px pixel noise, 50% outliers uniform over the image), then
 
-  1. `jf.pose.pnp` computes a closed-form start from the correspondences,
-  2. `jf.pose.refine` refines it with a robust (Cauchy) loss,
+  1. `jf.pose.ransac` finds a pose and its inliers (LO-RANSAC over P3P samples),
+  2. `jf.pose.refine` refines that pose on all points with a robust (Cauchy) loss,
   3. an optax Adam optimiser refines the same start on SE(3) through `jf.optim`,
-  4. the plain L2 refinement is shown for comparison (the outliers pull it away),
+  4. for comparison, the closed-form `jf.pose.pnp` on all points and its plain L2
+     refinement (the outliers pull both away),
 
 prints a table (iterations, RMS reprojection error over the inliers, rotation and translation
-error against the ground truth) and writes a convergence plot. `--batch N` refines N problems
-in one call and reports problems per second. Everything runs on the CPU in well under a minute.
+error against the ground truth), the inlier precision and recall of ransac, and writes a
+convergence plot. `--outliers` sets the ratio; `--batch N` solves N problems in one call and
+reports problems per second. Everything runs on the CPU in well under a minute.
 
     python examples/pose_refinement.py
+    python examples/pose_refinement.py --outliers 0.8
     python examples/pose_refinement.py --batch 2000 --plot convergence.png
 """
 
@@ -48,13 +51,8 @@ def make_scene(rng: np.random.Generator, n_points: int, noise_px: float, outlier
     n_outliers = int(round(outliers * n_points))
     inlier = np.ones(n_points, dtype=bool)
     inlier[rng.choice(n_points, n_outliers, replace=False)] = False
-    pixels[~inlier] += rng.uniform(20, 80, (n_outliers, 1)) * unit_circle(rng, n_outliers)
+    pixels[~inlier] = rng.uniform([0, 0], [WIDTH, HEIGHT], (n_outliers, 2))  # wrong matches
     return K, T_cam_world, points_world, pixels, inlier
-
-
-def unit_circle(rng, n):
-    angle = rng.uniform(0, 2 * np.pi, n)
-    return np.column_stack([np.cos(angle), np.sin(angle)])
 
 
 def pose_errors(T_est, T_true):
@@ -104,30 +102,37 @@ def run_single(args) -> bool:
     K, points_world, pixels = (jnp.asarray(a) for a in (K, points_world, pixels))
 
     start = time.perf_counter()
-    initial = jf.pose.pnp(K, points_world, pixels)
+    found = jf.pose.ransac(K, points_world, pixels, key=jax.random.key(args.seed))
     robust = jf.pose.refine(
-        K, initial.T_cam_world, points_world, pixels, loss="cauchy", loss_scale=2.0
+        K, found.T_cam_world, points_world, pixels, loss="cauchy", loss_scale=2.0
     )
-    l2 = jf.pose.refine(K, initial.T_cam_world, points_world, pixels)
     jax.block_until_ready(robust)
     solve_seconds = time.perf_counter() - start
+    initial = jf.pose.pnp(K, points_world, pixels)
+    l2 = jf.pose.refine(K, initial.T_cam_world, points_world, pixels)
     T_adam, adam_history = adam_refinement(
-        K, initial.T_cam_world, points_world, pixels, args.adam_steps, args.learning_rate
+        K, found.T_cam_world, points_world, pixels, args.adam_steps, args.learning_rate
     )
 
+    found_inliers = np.asarray(found.inliers)
+    hits = int(np.sum(found_inliers & inlier))
     print(
         f"scene: {args.points} points, {args.noise} px noise, "
-        f"{100 * (1 - inlier.mean()):.0f}% outliers; pnp status {int(initial.status)} "
-        f"({jf.pose.Status(int(initial.status)).name})"
+        f"{100 * (1 - inlier.mean()):.0f}% outliers; ransac status "
+        f"{jf.pose.Status(int(found.status)).name} after {int(found.rounds)} samples: "
+        f"{int(found.num_inliers)} inliers, precision {hits / max(found_inliers.sum(), 1):.3f}, "
+        f"recall {hits / inlier.sum():.3f}"
     )
     rows = [
-        ("pnp (closed form)", initial.T_cam_world, "-", "-"),
+        ("ransac (LO, inliers)", found.T_cam_world, int(found.rounds), found.status),
         ("refine, cauchy", robust.T_cam_world, int(robust.iterations), robust.status),
-        ("refine, l2", l2.T_cam_world, int(l2.iterations), l2.status),
         ("optax adam, cauchy", T_adam, args.adam_steps, None),
+        ("pnp, all points", initial.T_cam_world, "-", initial.status),
+        ("refine pnp, l2", l2.T_cam_world, int(l2.iterations), l2.status),
     ]
     print(
         f"{'method':<20} {'iters':>6} {'RMS px':>9} {'rot err deg':>12} {'trans err m':>12}  status"
+        "  (ransac's iterations: samples)"
     )
     for name, T, iterations, status in rows:
         rot, trans = pose_errors(T, T_true)
@@ -137,13 +142,14 @@ def run_single(args) -> bool:
         )
         errors = f"{rms:9.4f} {float(rot):12.5f} {float(trans):12.5f}"
         print(f"{name:<20} {iterations!s:>6} {errors}  {status_name}")
-    print(f"(inlier RMS; pnp + 2 refinements took {solve_seconds:.2f} s including compilation)")
+    print(f"(inlier RMS; ransac + refine took {solve_seconds:.2f} s including compilation)")
 
     if args.plot:
         write_plot(args.plot, robust.cost_history, adam_history, len(points_world))
 
     rot_robust, trans_robust = pose_errors(robust.T_cam_world, T_true)
-    ok = bool(robust.ok) and float(rot_robust) < 0.2 and float(trans_robust) < 0.05
+    ok = bool(found.ok) and bool(robust.ok)
+    ok = ok and float(rot_robust) < 0.2 and float(trans_robust) < 0.05
     if not ok:
         print("FAILED: the robust refinement did not reach the ground truth", file=sys.stderr)
     return ok
@@ -181,12 +187,13 @@ def run_batch(args) -> bool:
     pixels = jnp.asarray(np.stack([s[3] for s in scenes]))
 
     def solve(points_world, pixels):
-        initial = jf.pose.pnp(K, points_world, pixels)
-        return jf.pose.refine(
-            K, initial.T_cam_world, points_world, pixels, loss="cauchy", loss_scale=2.0
+        found = jf.pose.ransac(K, points_world, pixels, key=jax.random.key(args.seed))
+        refined = jf.pose.refine(
+            K, found.T_cam_world, points_world, pixels, loss="cauchy", loss_scale=2.0
         )
+        return found, refined
 
-    # One jit around pnp and refine. On CPU it compiles with the options that `refine` called
+    # One jit around ransac and refine. On CPU it compiles with the options that `refine` called
     # on its own uses: XLA may then vectorise the sums over the points (benchmarks/NOTES.md,
     # "refine").
     cpu = jax.default_backend() == "cpu"
@@ -196,18 +203,23 @@ def run_batch(args) -> bool:
     jax.block_until_ready(solve(points_world, pixels))
     compile_seconds = time.perf_counter() - start
     start = time.perf_counter()
-    result = jax.block_until_ready(solve(points_world, pixels))
+    found, result = jax.block_until_ready(solve(points_world, pixels))
     seconds = time.perf_counter() - start
     rot, trans = pose_errors(result.T_cam_world, T_true)
-    usable = np.asarray(result.ok)
+    usable = np.asarray(result.ok) & np.asarray(found.ok)
+    truth = np.stack([s[4] for s in scenes])
+    found_inliers = np.asarray(found.inliers)
+    hits = np.sum(found_inliers & truth)
     print(
-        f"{args.batch} problems x {args.points} points: pnp + robust refine in {seconds:.3f} s "
+        f"{args.batch} problems x {args.points} points: ransac + robust refine in {seconds:.3f} s "
         f"({args.batch / seconds:,.0f} problems/s, first call with compilation "
         f"{compile_seconds:.1f} s)"
     )
     print(
         f"usable (ok) {usable.mean():.1%}; rotation error median {np.median(rot):.4f} deg, "
-        f"max {rot.max():.4f}; translation error median {np.median(trans):.4f} m"
+        f"max {rot.max():.4f}; translation error median {np.median(trans):.4f} m; ransac "
+        f"inlier precision {hits / max(found_inliers.sum(), 1):.3f}, recall "
+        f"{hits / truth.sum():.3f}"
     )
     return bool(usable.all())
 
@@ -219,9 +231,9 @@ def main() -> int:
     )
     parser.add_argument("--points", type=int, default=100, help="points per problem")
     parser.add_argument("--noise", type=float, default=1.0, help="pixel noise (std, px)")
-    parser.add_argument("--outliers", type=float, default=0.1, help="fraction of outliers")
+    parser.add_argument("--outliers", type=float, default=0.5, help="fraction of outliers")
     parser.add_argument("--seed", type=int, default=0, help="random seed of the scene")
-    parser.add_argument("--batch", type=int, default=0, help="refine N problems at once")
+    parser.add_argument("--batch", type=int, default=0, help="solve N problems at once")
     parser.add_argument("--adam-steps", type=int, default=300, help="Adam iterations")
     parser.add_argument("--learning-rate", type=float, default=0.01, help="Adam step size")
     parser.add_argument(
