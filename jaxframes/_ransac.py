@@ -54,7 +54,8 @@ class RansacResult:
 
 # Each step scores its poses on _PREVIEW random usable points first (drawn with replacement)
 # and only the _FINALISTS best on all points: a pose from an all-inlier sample still wins its
-# preview unless none of the drawn points is an inlier (at 10 % inliers, 0.9^32 = 3 %).
+# preview unless none of the drawn points (its own left out) is an inlier (at 10 % inliers,
+# 0.9^32 = 3 %).
 _PREVIEW = 32
 _FINALISTS = 8
 
@@ -134,7 +135,11 @@ def _search(options: _Options, K, P, uv, usable, dist, key):
         T, valid = T.reshape(-1, 4, 4), valid.reshape(-1)
         # A preview on a random subset of the points, then the most promising poses on all.
         subset = order[jax.random.randint(probe, (_PREVIEW,), 0, jnp.maximum(n, 1))]
-        preview = _errors(K, T, P[subset], uv[subset], dist)
+        # A sample's own points fit its poses by construction: they do not count in its preview
+        # (else most poses of wrong samples would tie with the right ones).
+        own = jnp.any(subset[None, :, None] == triples[:, None, :], axis=-1)  # (S, _PREVIEW)
+        own = jnp.repeat(own, 4, axis=0)  # the four poses of each sample
+        preview = jnp.where(own, jnp.inf, _errors(K, T, P[subset], uv[subset], dist))
         preview = _msac(preview, jnp.ones(_PREVIEW, bool), options.threshold)
         _, top = jax.lax.top_k(-jnp.where(valid, preview, jnp.inf), _FINALISTS)
         T, valid = T[top], valid[top]
