@@ -24,6 +24,7 @@ from ._camera import _project, _undistort
 from ._p3p import _p3p
 from ._pnp import _correspondences
 from ._pose import Status, _collinear, _ok, _problem, refine
+from ._xla_cpu import materialize
 
 __all__ = ["RansacResult", "ransac"]
 
@@ -131,7 +132,9 @@ def _search(options: _Options, K, P, uv, usable, dist, key):
         key, rounds, best_cost, best_T, required = state
         key, sub, probe = jax.random.split(key, 3)
         triples = order[_distinct_triples(sub, n, options.samples_per_step)]
-        T, valid = _p3p(P[triples], rays[triples])
+        # Written out once: XLA would otherwise fuse the solver into each pose's scoring and
+        # repeat it there.
+        T, valid = materialize(_p3p(P[triples], rays[triples]))
         T, valid = T.reshape(-1, 4, 4), valid.reshape(-1)
         # A preview on a random subset of the points, then the most promising poses on all.
         subset = order[jax.random.randint(probe, (_PREVIEW,), 0, jnp.maximum(n, 1))]
