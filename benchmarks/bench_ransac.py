@@ -7,7 +7,9 @@
 Problems: 200 points at depths 4-8 over a 640x480 image (f = 600 px), 1 px noise, the outliers
 uniform over the image; the inlier threshold 4 px for all three; success = rotation error
 below 1 degree. jaxframes solves all problems of a ratio in one batched call (float32, JAX's
-default, and float64), warm (compile timed apart); OpenCV and COLMAP loop over them.
+default, and float64), warm (compile timed apart), and one problem per call (float32, the
+median over 20 calls); OpenCV and COLMAP loop over them (their median call is the
+single-problem time).
 """
 
 from __future__ import annotations
@@ -65,6 +67,7 @@ def _row(who, T_est, found, inliers, truth, T, seconds, compile_s=None):
         "recall": hits / max(true.sum(), 1),
         "precision": hits / max(inliers.sum(), 1),
         "ms": 1e3 * seconds / len(T),
+        "latency_ms": None,
         "compile_s": compile_s,
     }
 
@@ -87,14 +90,36 @@ def run_jaxframes(dtype, T, X, uv, truth, repeats):
     )
 
 
+def run_jaxframes_single(dtype, T, X, uv, truth, count=20):
+    """One problem per call, as a user solving frames one at a time: the median over `count`
+    problems (each call warm: the program is compiled once for the shape)."""
+    key = jax.random.key(0)
+    args = (K.astype(dtype), X.astype(dtype), uv.astype(dtype))
+    jax.block_until_ready(jf.pose.ransac(args[0], args[1][0], args[2][0], key=key))
+    times, poses, found, inliers = [], [], [], []
+    for k in range(count):
+        start = time.perf_counter()
+        result = jf.pose.ransac(args[0], args[1][k], args[2][k], key=key, threshold=THRESHOLD)
+        result = jax.block_until_ready(result)
+        times.append(time.perf_counter() - start)
+        poses.append(np.asarray(result.T_cam_world, np.float64))
+        found.append(bool(result.ok))
+        inliers.append(np.asarray(result.inliers))
+    name = f"jaxframes ransac {np.dtype(dtype).name}, one problem per call"
+    row = _row(name, np.stack(poses), np.array(found), np.stack(inliers), truth, T[:count], 0.0)
+    row["ms"], row["latency_ms"] = None, 1e3 * float(np.median(times))
+    return row
+
+
 def run_opencv(T, X, uv, truth):
     T_est, found, inliers = (
         np.tile(np.eye(4), (len(T), 1, 1)),
         np.zeros(len(T), bool),
         np.zeros(uv.shape[:2], bool),
     )
-    start = time.perf_counter()
+    times = []
     for k in range(len(T)):
+        start = time.perf_counter()
         ok, r, t, idx = cv2.solvePnPRansac(
             X[k],
             uv[k],
@@ -109,8 +134,10 @@ def run_opencv(T, X, uv, truth):
             T_est[k, :3, :3], T_est[k, :3, 3] = cv2.Rodrigues(r)[0], t.ravel()
             found[k] = True
             inliers[k, idx.ravel()] = True
-    seconds = time.perf_counter() - start
-    return _row("OpenCV solvePnPRansac AP3P, a loop", T_est, found, inliers, truth, T, seconds)
+        times.append(time.perf_counter() - start)
+    row = _row("OpenCV solvePnPRansac AP3P, a loop", T_est, found, inliers, truth, T, sum(times))
+    row["latency_ms"] = 1e3 * float(np.median(times))
+    return row
 
 
 def run_colmap(T, X, uv, truth):
@@ -125,17 +152,23 @@ def run_colmap(T, X, uv, truth):
         np.zeros(len(T), bool),
         np.zeros(uv.shape[:2], bool),
     )
-    start = time.perf_counter()
+    times = []
     for k in range(len(T)):
+        start = time.perf_counter()
         result = pycolmap.estimate_and_refine_absolute_pose(uv[k] + 0.5, X[k], camera, options)
+        times.append(time.perf_counter() - start)
         if result is not None:
             T_est[k, :3, :] = result["cam_from_world"].matrix()
             found[k] = True
             inliers[k] = np.asarray(result["inlier_mask"])
-    seconds = time.perf_counter() - start
-    return _row(
-        "COLMAP estimate_and_refine_absolute_pose, a loop", T_est, found, inliers, truth, T, seconds
-    )
+    name = "COLMAP estimate_and_refine_absolute_pose, a loop"
+    row = _row(name, T_est, found, inliers, truth, T, sum(times))
+    row["latency_ms"] = 1e3 * float(np.median(times))
+    return row
+
+
+def _ms(value) -> str:
+    return "-" if value is None else f"{value:.2f}"
 
 
 def main() -> None:
@@ -146,12 +179,13 @@ def main() -> None:
     args = parser.parse_args()
     print(f"{args.problems} problems per ratio, {jax.devices()[0].device_kind}")
     columns = "outliers | solver | success | rot err deg (median) | trans err (median) | recall"
-    print(f"| {columns} | precision | ms/problem | compile s |")
-    print("| ---: | --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: |")
+    print(f"| {columns} | precision | ms/problem | ms one problem (median) | compile s |")
+    print("| ---: | --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |")
     for ratio in args.ratios:
         T, X, uv, truth = problems(args.problems, ratio)
         rows = [run_jaxframes(np.float32, T, X, uv, truth, args.repeats)]
         rows.append(run_jaxframes(np.float64, T, X, uv, truth, args.repeats))
+        rows.append(run_jaxframes_single(np.float32, T, X, uv, truth))
         rows.append(run_opencv(T, X, uv, truth))
         rows.append(run_colmap(T, X, uv, truth))
         for r in rows:
@@ -161,7 +195,7 @@ def main() -> None:
             print(
                 f"| {ratio:.0%} | {r['who']} | {r['success']:.0%} | {r['rot_deg']:.4f} | "
                 f"{r['trans']:.5f} | {r['recall']:.3f} | {r['precision']:.3f} | "
-                f"{r['ms']:.2f} | {compile_s} |",
+                f"{_ms(r['ms'])} | {_ms(r['latency_ms'])} | {compile_s} |",
                 flush=True,
             )
 

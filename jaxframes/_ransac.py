@@ -85,7 +85,7 @@ def _errors(K, T, P, uv, dist) -> jax.Array:
     """(H, N) squared reprojection errors of (H, 4, 4) poses on one problem's (N,) points,
     infinite behind the camera."""
     p = jnp.einsum("hij,nj->hni", T[:, :3, :3], P) + T[:, None, :3, 3]
-    pixels = _project(K, p, dist)
+    pixels = _project(K, p, None if dist is None else dist[None, None, :])
     e2 = jnp.sum((pixels - uv[None]) ** 2, axis=-1)
     return jnp.where(jnp.isnan(e2), jnp.inf, e2)
 

@@ -145,3 +145,37 @@ def test_bad_arguments():
         jf.pose.ransac(K, X, uv, key=key, max_rounds=0)
     with pytest.raises(TypeError):
         jf.pose.ransac(K, X, uv, key=key, mask=np.ones(N))
+
+
+def test_distortion():
+    """Pixels through OpenCV's distortion: the rays are undistorted before P3P and the poses
+    scored and refined through it."""
+    rng = np.random.default_rng(5)
+    dist = np.array([-0.2, 0.05, 0.001, -0.002, 0.0])
+    scenes = [_scene(rng, 0.5) for _ in range(2)]
+    T, X, uv, truth = (np.stack(a) for a in zip(*scenes, strict=True))
+    X_cam = np.einsum("bij,bnj->bni", T[:, :3, :3], X) + T[:, None, :3, 3]
+    clean = np.asarray(jf.camera.project(K, X_cam, distortion=dist))
+    uv = np.where(truth[..., None], clean + rng.normal(size=clean.shape), uv)
+    result = jf.pose.ransac(K, X, uv, key=jax.random.key(3), distortion=dist)
+    assert np.asarray(result.ok).all()
+    assert (_rotation_error_deg(result.T_cam_world, T) < 0.5).all()
+    inliers = np.asarray(result.inliers)
+    assert (inliers & truth).sum() / truth.sum() > 0.97 and not (inliers & ~truth).sum() > 2
+
+
+def test_under_jit_and_vmap(batch):
+    """Inside a caller's jit, and vmapped over problems with a key each: the same poses as
+    the direct batched call where the keys agree."""
+    T, X, uv, _, mask, result = batch
+    key = jax.random.key(0)
+    jitted = jax.jit(lambda X, uv, mask: jf.pose.ransac(K, X, uv, key=key, mask=mask))
+    again = jitted(X, uv, mask)
+    np.testing.assert_array_equal(np.asarray(again.status), np.asarray(result.status))
+    np.testing.assert_allclose(
+        np.asarray(again.T_cam_world), np.asarray(result.T_cam_world), atol=1e-9
+    )
+    keys = jax.random.split(jax.random.key(7), 2)
+    mapped = jax.vmap(lambda X, uv, k: jf.pose.ransac(K, X, uv, key=k))(X[:2], uv[:2], keys)
+    assert np.asarray(mapped.ok).all()
+    assert (_rotation_error_deg(mapped.T_cam_world, T[:2]) < 0.5).all()
