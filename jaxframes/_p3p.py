@@ -145,32 +145,40 @@ def _plane_basis(n: jax.Array) -> tuple[jax.Array, jax.Array]:
     return u, cross(n, u)
 
 
+def _form(x: jax.Array, y: jax.Array, c: jax.Array, pair: tuple[int, int]) -> jax.Array:
+    """The symmetric bilinear form of the quadric `Q_ij` on (..., 3) vectors: `x_i y_i +
+    x_j y_j - c (x_i y_j + x_j y_i)`."""
+    i, j = pair
+    xi, xj, yi, yj = x[..., i], x[..., j], y[..., i], y[..., j]
+    return xi * yi + xj * yj - c * (xi * yj + xj * yi)
+
+
 def _depths_on_planes(normals, c, a) -> tuple[jax.Array, jax.Array]:
     """(..., 4, 3) candidate depths (two per plane) and (..., 4) whether each is real and
     positive. `c` (..., 3) the bearings' cosines and `a` (..., 3) the squared distances, in the
     pair order 12, 13, 23."""
-    M = [_quadric(pair, c[..., k]) for k, pair in enumerate(_PAIRS)]
     depths, valid = [], []
     for plane in range(2):
         u, v = _plane_basis(normals[..., plane, :])
-        B = jnp.stack([u, v], axis=-1)  # (..., 3, 2)
-        Q = [matmul(transpose(B), matmul(Mk, B)) for Mk in M]  # (..., 2, 2)
         # a13 Q23 - a23 Q13 = 0 (like D2) fixes the direction within the plane:
-        # G00 al^2 + 2 G01 al be + G11 be^2 = 0.
-        G = a[..., 1, None, None] * Q[2] - a[..., 2, None, None] * Q[1]
-        G00, G01, G11 = G[..., 0, 0], G[..., 0, 1], G[..., 1, 1]
+        # G00 al^2 + 2 G01 al be + G11 be^2 = 0 for l = al u + be v.
+        G00, G01, G11 = (
+            a[..., 1] * _form(x, y, c[..., 2], _PAIRS[2])
+            - a[..., 2] * _form(x, y, c[..., 1], _PAIRS[1])
+            for x, y in ((u, u), (u, v), (v, v))
+        )
         disc = G01 * G01 - G00 * G11
         w = -G01 - jnp.where(G01 < 0, -1.0, 1.0) * jnp.sqrt(jnp.maximum(disc, 0.0))
+        # A double root rounds to either side of disc = 0: accept a slightly negative one.
+        near = jnp.sqrt(eps(disc.dtype)) * (G01 * G01 + jnp.abs(G00 * G11))
         for al, be in ((w, G00), (G11, w)):
             lam = al[..., None] * u + be[..., None] * v
             # The scale from the three quadrics' sum (each is >= 0).
-            q = sum(dot(lam, matvec(Mk, lam)) for Mk in M)
+            q = sum(_form(lam, lam, c[..., k], pair) for k, pair in enumerate(_PAIRS))
             scale = jnp.sqrt(jnp.sum(a, axis=-1) / jnp.where(q > 0, q, 1.0))
+            scale = jnp.where(jnp.sum(lam, axis=-1) < 0, -scale, scale)
             lam = lam * scale[..., None]
-            lam = jnp.where(jnp.sum(lam, axis=-1, keepdims=True) < 0, -lam, lam)
             depths.append(lam)
-            # A double root rounds to either side of disc = 0: accept a slightly negative one.
-            near = jnp.sqrt(eps(disc.dtype)) * (G01 * G01 + jnp.abs(G00 * G11))
             valid.append((disc >= -near) & (q > 0) & jnp.all(lam > 0, axis=-1))
     return jnp.stack(depths, axis=-2), jnp.stack(valid, axis=-1)
 
@@ -252,7 +260,7 @@ def _p3p(X: jax.Array, y: jax.Array) -> tuple[jax.Array, jax.Array]:
     D2 = a[..., 2, None, None] * M[1] - a[..., 1, None, None] * M[2]
     normals, found, _ = _plane_pair(D1, D2)
     depths, valid = _depths_on_planes(normals, c, a)
-    depths = _polish(depths, c[..., None, :], a[..., None, :], steps=3)
+    depths = _polish(depths, c[..., None, :], a[..., None, :], steps=1)
     # The polished depths must still solve the quadrics: a filter against spurious roots (whose
     # misfit is of the order of the distances), loose enough for the rounding of nearly
     # parallel bearings (1 - y_i . y_j is small) in float32.
