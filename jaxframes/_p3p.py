@@ -9,7 +9,7 @@ matrix of `Q_ij`), vanish on every solution, and so does every member of their p
 planes through the origin, from its two non-zero eigenvalues (opposite signs) and their
 eigenvectors. On each plane the depths are a two-parameter family; one more combination of
 the quadrics fixes their direction (a homogeneous quadratic), the quadrics' sum their scale.
-That yields up to four solutions, polished by Gauss-Newton on the three quadrics, and the pose
+That yields up to four solutions, polished by a Newton step on the three quadrics, and the pose
 follows from the three camera-frame points by matching orthonormal frames.
 
 Unlike the paper, which takes one root of the cubic by Newton's method, all real roots are
@@ -222,7 +222,7 @@ def p3p(points_world: ArrayLike, bearings: ArrayLike) -> tuple[jax.Array, jax.Ar
     """All camera poses that see three world points along three given rays (P3P).
 
     Persson and Nordberg's Lambda Twist (ECCV 2018; module docstring): up to four solutions,
-    each polished by Newton steps on the depths, vectorised over any leading axes. The
+    each polished by a Newton step on the depths, vectorised over any leading axes. The
     minimal solver inside `pose.ransac`; for a pose from pixels, get the bearings with
     `camera.unproject(K, pixels, 1.0)` (distortion removed there).
 
