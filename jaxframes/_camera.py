@@ -26,7 +26,7 @@ from jax.typing import ArrayLike
 from ._frames import _assemble, apply
 from ._matrix import cross, dot
 from ._numerics import eps
-from ._validation import align_batch, as_float_arrays, check_trailing_shape
+from ._validation import HostOrDeviceArray, align_batch, as_float_arrays, check_trailing_shape
 
 __all__ = [
     "intrinsics",
@@ -70,7 +70,7 @@ def _intrinsics_arg(K: jax.Array) -> None:
     check_trailing_shape(K, "K", (3, 3))
 
 
-def _distortion_arg(distortion: jax.Array) -> None:
+def _distortion_arg(distortion: HostOrDeviceArray) -> None:
     if distortion.ndim < 1 or distortion.shape[-1] not in (4, 5, 8):
         raise ValueError(
             "distortion must have shape (..., 4), (..., 5) or (..., 8) (OpenCV's k1, k2, p1, p2"

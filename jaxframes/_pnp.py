@@ -24,7 +24,7 @@ from ._matrix import cross, det3, dot, transpose
 from ._numerics import eps
 from ._pose import Status, _ok
 from ._so3 import _nearest_rotation
-from ._validation import as_float_arrays, check_mask, check_trailing_shape
+from ._validation import check_mask, check_trailing_shape, common_float_dtype
 
 __all__ = ["PnPResult", "pnp"]
 
@@ -153,13 +153,15 @@ def _pnp_one(K, P, uv, mask, distortion):
 
 
 def _correspondences(solver: str, K, points_world, pixels, mask, distortion):
-    """The checked 3D-2D inputs of `solver` (`pnp`, `ransac`), broadcast to one batch and
-    flattened: `(batch, (K, P, uv, mask, distortion))` with (B, ...) arrays of one float
-    dtype (distortion None if not given) and the batch shape to restore."""
+    """The 3D-2D inputs of `solver` (`pnp`, `ransac`, `covariance`), checked without device
+    work: `(batch, dtype, (K, P, uv, mask, distortion))`, the arrays as given (host or device;
+    mask and distortion None where not given), their broadcast batch shape and common float
+    dtype, for `_flatten`."""
     named = dict(K=K, points_world=points_world, pixels=pixels)
     if distortion is not None:
         named["distortion"] = distortion
-    arrays = dict(zip(named, as_float_arrays(**named), strict=True))
+    dtype, values = common_float_dtype(**named)
+    arrays = dict(zip(named, values, strict=True))
     K, P, uv = arrays["K"], arrays["points_world"], arrays["pixels"]
     dist = arrays.get("distortion")
     check_trailing_shape(K, "K", (3, 3))
@@ -177,21 +179,27 @@ def _correspondences(solver: str, K, points_world, pixels, mask, distortion):
         raise ValueError(
             f"{solver} needs at least 4 points per problem, got N = {n} {tuple(P.shape)}"
         )
-    mask = jnp.ones(P.shape[:-1], bool) if mask is None else jnp.asarray(check_mask(mask, n))
-    parts = [K.shape[:-2], P.shape[:-2], uv.shape[:-2], mask.shape[:-1]]
-    if dist is not None:
-        parts.append(dist.shape[:-1])
-    batch = jnp.broadcast_shapes(*parts)
+    mask = None if mask is None else check_mask(mask, n)
+    parts = [K.shape[:-2], P.shape[:-2], uv.shape[:-2]]
+    parts += [] if mask is None else [mask.shape[:-1]]
+    parts += [] if dist is None else [dist.shape[:-1]]
+    batch = tuple(jnp.broadcast_shapes(*parts))
+    return batch, dtype, (K, P, uv, mask, dist)
+
+
+def _flatten(batch: tuple[int, ...], dtype, K, P, uv, mask, dist):
+    """`_correspondences`' arrays as (B, ...) arrays of `dtype` (B the batch's size; the mask
+    all true where None); traceable."""
     size = math.prod(batch)
-    dtype = jnp.result_type(*arrays.values())
 
     def flat(a, core):
         tail = a.shape[a.ndim - core :]
         return jnp.broadcast_to(a, batch + tail).reshape((size,) + tail)
 
+    mask = jnp.ones(P.shape[:-1], bool) if mask is None else jnp.asarray(mask)
     K, P, uv = (flat(jnp.asarray(a, dtype), 2) for a in (K, P, uv))
     dist = None if dist is None else flat(jnp.asarray(dist, dtype), 1)
-    return batch, (K, P, uv, flat(mask, 1), dist)
+    return K, P, uv, flat(mask, 1), dist
 
 
 def pnp(
@@ -228,9 +236,8 @@ def pnp(
       TypeError: a boolean, complex or non-numeric array argument, or a mask that is not
         boolean.
     """
-    batch, (K, P, uv, mask, dist) = _correspondences(
-        "pnp", K, points_world, pixels, mask, distortion
-    )
+    batch, dtype, arrays = _correspondences("pnp", K, points_world, pixels, mask, distortion)
+    K, P, uv, mask, dist = _flatten(batch, dtype, *arrays)
     if dist is None:
         solve = jax.vmap(lambda K_, P_, uv_, mask_: _pnp_one(K_, P_, uv_, mask_, None))
         args = (K, P, uv, mask)

@@ -9,7 +9,7 @@ import jax.numpy as jnp
 from jax.typing import ArrayLike
 
 from ._matrix import transpose
-from ._pnp import _correspondences
+from ._pnp import _correspondences, _flatten
 from ._pose import LOSSES, _collinear, _linearise, _Options, _problem
 from ._validation import as_float_arrays, check_trailing_shape
 
@@ -65,9 +65,8 @@ def covariance(
     """
     if loss not in LOSSES:
         raise ValueError(f"loss must be one of {LOSSES}, got {loss!r}")
-    batch, (K_, P, uv, mask_, dist) = _correspondences(
-        "covariance", K, points_world, pixels, mask, distortion
-    )
+    batch, dtype, arrays = _correspondences("covariance", K, points_world, pixels, mask, distortion)
+    K_, P, uv, mask_, dist = _flatten(batch, dtype, *arrays)
     (T,) = as_float_arrays(T_cam_world=T_cam_world)
     check_trailing_shape(T, "T_cam_world", (4, 4))
     try:

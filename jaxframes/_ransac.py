@@ -22,7 +22,7 @@ from jax.typing import ArrayLike
 
 from ._camera import _project, _undistort
 from ._p3p import _p3p
-from ._pnp import _correspondences
+from ._pnp import _correspondences, _flatten
 from ._pose import Status, _collinear, _ok, _problem, refine
 from ._xla_cpu import materialize
 
@@ -168,7 +168,14 @@ def _inliers(options: _Options, K, T, P, uv, usable, dist) -> jax.Array:
     return usable & (e2 < options.threshold**2)
 
 
-@functools.partial(jax.jit, static_argnums=(0,))
+@functools.partial(jax.jit, static_argnums=(0, 1, 2))
+def _ransac(options: _Options, batch, dtype, K, P, uv, mask, dist, key) -> RansacResult:
+    """`ransac` after its checks: the inputs flattened to (B, ...) (inside the jit, so that a
+    call does no device work of its own), solved, and reshaped to `batch`."""
+    result = _ransac_flat(options, *_flatten(batch, dtype, K, P, uv, mask, dist), key)
+    return jax.tree_util.tree_map(lambda a: a.reshape(batch + a.shape[1:]), result)
+
+
 def _ransac_flat(options: _Options, K, P, uv, mask, dist, key) -> RansacResult:
     """`ransac` on (B, ...) inputs."""
     finite = jnp.all(jnp.isfinite(P), axis=-1) & jnp.all(jnp.isfinite(uv), axis=-1)
@@ -258,9 +265,7 @@ def ransac(
       ValueError: bad shapes or options, N < 4, batch axes that do not broadcast.
       TypeError: a non-float array argument or a mask that is not boolean.
     """
-    batch, (K_, P, uv, mask_, dist) = _correspondences(
-        "ransac", K, points_world, pixels, mask, distortion
-    )
+    batch, dtype, arrays = _correspondences("ransac", K, points_world, pixels, mask, distortion)
     if not threshold > 0 or not 0 < confidence < 1:
         raise ValueError(
             f"threshold must be > 0 and confidence in (0, 1), got {threshold}, {confidence}"
@@ -278,5 +283,4 @@ def ransac(
         int(min_inliers),
         int(local_rounds),
     )
-    result = _ransac_flat(options, K_, P, uv, mask_, dist, key)
-    return jax.tree_util.tree_map(lambda a: a.reshape(batch + a.shape[1:]), result)
+    return _ransac(options, batch, dtype, *arrays, key)
