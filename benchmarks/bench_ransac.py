@@ -190,7 +190,7 @@ def main() -> None:
         rows.append(run_colmap(T, X, uv, truth))
         for r in rows:
             # Later ratios reuse the first one's compiled program.
-            cached = r["compile_s"] is None or r["compile_s"] < 0.5
+            cached = r["compile_s"] is None or r["compile_s"] < 2.0
             compile_s = "-" if cached else f"{r['compile_s']:.1f}"
             print(
                 f"| {ratio:.0%} | {r['who']} | {r['success']:.0%} | {r['rot_deg']:.4f} | "

@@ -1,9 +1,10 @@
 """Absolute pose from correspondences with outliers: LO-RANSAC over P3P hypotheses.
 
 Each step draws a batch of minimal samples (three distinct usable points) from a `jax.random`
-key, solves each by `p3p` (up to four poses), and scores every pose on every point with the
-MSAC cost `sum_i min(e_i^2, threshold^2)` (Torr and Zisserman 2000; a point behind the camera
-costs `threshold^2`). The search stops once the best pose's inlier ratio `w` makes a sample of
+key, solves each by `p3p` (up to four poses), previews every pose on a few random points
+(its sample's own left out) and scores the best previews on all points with the MSAC cost
+`sum_i min(e_i^2, threshold^2)` (Torr and Zisserman 2000; a point behind the camera costs
+`threshold^2`). The search stops once the best pose's inlier ratio `w` makes a sample of
 three inliers likely enough: after `log(1 - confidence) / log(1 - w^3)` samples (Fischler and
 Bolles 1981), or at `max_rounds`. The best pose is then refined by `refine` on its inliers and
 its inliers recomputed, `local_rounds` times (the local optimisation of Chum, Matas and Kittler
