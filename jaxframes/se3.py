@@ -1,6 +1,6 @@
 """SE(3): rigid frames (..., 4, 4) and twists `(v, omega)` (..., 6), translation first."""
 
-from . import _se3
+from . import _averaging, _se3
 from ._jit import public
 
 adjoint = public(_se3.adjoint)
@@ -14,6 +14,7 @@ log = public(_se3.log)
 retract = public(_se3.retract)
 right_jacobian = public(_se3.right_jacobian)
 right_jacobian_inverse = public(_se3.right_jacobian_inverse)
+sample_uniform = _averaging.sample_uniform_frames
 vee = public(_se3.vee)
 
 __all__ = [
@@ -28,5 +29,6 @@ __all__ = [
     "retract",
     "right_jacobian",
     "right_jacobian_inverse",
+    "sample_uniform",
     "vee",
 ]

@@ -4,7 +4,7 @@ Rotation vectors are `exp` / `log` (also named `from_rotvec` / `to_rotvec`); qua
 wxyz unless the name says xyzw; Euler angles follow `scipy.spatial.transform.Rotation`.
 """
 
-from . import _euler, _quaternion, _so3
+from . import _averaging, _euler, _quaternion, _so3
 from ._jit import public
 
 from_euler = public(_euler.from_euler, static_argnames=("seq",))
@@ -21,10 +21,12 @@ hat = public(_so3.hat)
 left_jacobian = public(_so3.left_jacobian)
 left_jacobian_inverse = public(_so3.left_jacobian_inverse)
 log = public(_so3.log)
+mean = public(_averaging.mean, static_argnames=("method", "iterations"))
 to_rotvec = log
 project = public(_so3.project)
 right_jacobian = public(_so3.right_jacobian)
 right_jacobian_inverse = public(_so3.right_jacobian_inverse)
+sample_uniform = _averaging.sample_uniform
 slerp = public(_so3.slerp)
 to_6d = public(_so3.to_6d)
 vee = public(_so3.vee)
@@ -41,9 +43,11 @@ __all__ = [
     "left_jacobian",
     "left_jacobian_inverse",
     "log",
+    "mean",
     "project",
     "right_jacobian",
     "right_jacobian_inverse",
+    "sample_uniform",
     "slerp",
     "to_6d",
     "to_euler",

@@ -88,6 +88,10 @@ ARGS: dict[str, tuple[tuple, dict]] = {
     "so3.left_jacobian": ((_p,), {}),
     "so3.left_jacobian_inverse": ((np.array([0.3, -0.2, 0.5]),), {}),
     "so3.log": ((_R,), {}),
+    "so3.mean": (
+        (np.stack([_R, _R2]), np.array([1.0, 2.0])),
+        {"method": "geodesic", "iterations": 3},
+    ),
     "so3.project": ((_R + 0.01,), {}),
     "so3.right_jacobian": ((_p,), {}),
     "so3.right_jacobian_inverse": ((np.array([0.3, -0.2, 0.5]),), {}),

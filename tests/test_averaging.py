@@ -1,0 +1,94 @@
+"""`so3.mean` against SciPy's `Rotation.mean` and the Karcher condition, and
+`so3.sample_uniform` / `se3.sample_uniform` against the Haar measure's angle distribution."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from scipy import stats
+from scipy.spatial.transform import Rotation
+
+import jaxframes as jf
+
+
+def _spread(rng, n, sigma):
+    """n rotations scattered by `sigma` rad about a random centre."""
+    centre = Rotation.random(random_state=rng)
+    noise = Rotation.from_rotvec(sigma * rng.normal(size=(n, 3)))
+    return (centre * noise).as_matrix()
+
+
+@pytest.mark.parametrize("sigma", [0.1, 1.0, 2.5])
+def test_chordal_mean_equals_scipy(sigma):
+    rng = np.random.default_rng(0)
+    R = _spread(rng, 50, sigma)
+    w = rng.uniform(0.1, 2.0, 50)
+    ours = np.asarray(jf.so3.mean(R, w))
+    theirs = Rotation.from_matrix(R).mean(weights=w).as_matrix()
+    np.testing.assert_allclose(ours, theirs, atol=1e-12)
+    np.testing.assert_allclose(
+        np.asarray(jf.so3.mean(R)), Rotation.from_matrix(R).mean().as_matrix(), atol=1e-12
+    )
+
+
+def test_geodesic_mean_is_a_fixed_point_and_batches():
+    rng = np.random.default_rng(1)
+    R = np.stack([_spread(rng, 30, 0.5) for _ in range(4)])  # (4, 30, 3, 3)
+    w = rng.uniform(0.1, 2.0, (4, 30))
+    A = np.asarray(jf.so3.mean(R, w, method="geodesic", iterations=30))
+    assert A.shape == (4, 3, 3)
+    residual = np.einsum(
+        "bn,bni->bi", w, np.asarray(jf.so3.log(np.swapaxes(A, -1, -2)[:, None] @ R))
+    )
+    assert np.abs(residual).max() < 1e-12
+    # float32 keeps its dtype.
+    assert jf.so3.mean(R.astype(np.float32), method="geodesic").dtype == jnp.float32
+
+
+def test_mean_gradients_are_finite_and_bad_input():
+    rng = np.random.default_rng(2)
+    R = _spread(rng, 10, 0.3)
+    for method in ("chordal", "geodesic"):
+        g = jax.grad(lambda w: jnp.sum(jf.so3.mean(R, w, method=method) * R[0]))(jnp.ones(10))
+        assert np.isfinite(np.asarray(g)).all()
+    with pytest.raises(ValueError, match="method must be one of"):
+        jf.so3.mean(R, method="median")
+    with pytest.raises(ValueError, match=r"weights must have shape \(\.\.\., 10\)"):
+        jf.so3.mean(R, np.ones(9))
+    with pytest.raises(ValueError, match=r"\(\.\.\., N, 3, 3\)"):
+        jf.so3.mean(R[0])
+
+
+def test_uniform_rotations_follow_the_haar_measure():
+    """20,000 samples: the angle's distribution against `(theta - sin theta) / pi` and the
+    rotated x axis uniform on the sphere (its z coordinate uniform on [-1, 1])."""
+    R = np.asarray(jf.so3.sample_uniform(jax.random.key(0), (20000,)))
+    assert R.shape == (20000, 3, 3)
+    np.testing.assert_allclose(
+        R @ np.swapaxes(R, -1, -2), np.broadcast_to(np.eye(3), R.shape), atol=1e-12
+    )
+    np.testing.assert_allclose(np.linalg.det(R), 1.0, atol=1e-12)
+    angle = np.arccos(np.clip((np.trace(R, axis1=-2, axis2=-1) - 1) / 2, -1, 1))
+    assert stats.kstest(angle, lambda t: (t - np.sin(t)) / np.pi).pvalue > 1e-3
+    assert stats.kstest(R[:, 2, 0], stats.uniform(-1, 2).cdf).pvalue > 1e-3
+    # Reproducible from the key, and a different key gives different rotations.
+    np.testing.assert_array_equal(
+        R[:5], np.asarray(jf.so3.sample_uniform(jax.random.key(0), (20000,)))[:5]
+    )
+    assert not np.allclose(
+        R[:5], np.asarray(jf.so3.sample_uniform(jax.random.key(1), (20000,)))[:5]
+    )
+    assert jf.so3.sample_uniform(jax.random.key(0), 3, jnp.float32).dtype == jnp.float32
+
+
+def test_uniform_frames():
+    T = np.asarray(jf.se3.sample_uniform(jax.random.key(2), (5000,), scale=3.0))
+    assert T.shape == (5000, 4, 4)
+    np.testing.assert_array_equal(T[:, 3], np.broadcast_to([0.0, 0.0, 0.0, 1.0], (5000, 4)))
+    t = T[:, :3, 3]
+    assert np.abs(t).max() <= 3.0 and np.abs(t).max() > 2.9
+    assert stats.kstest(t[:, 0], stats.uniform(-3, 6).cdf).pvalue > 1e-3
+    angle = np.arccos(np.clip((np.trace(T[:, :3, :3], axis1=-2, axis2=-1) - 1) / 2, -1, 1))
+    assert stats.kstest(angle, lambda x: (x - np.sin(x)) / np.pi).pvalue > 1e-3
