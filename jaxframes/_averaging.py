@@ -16,15 +16,54 @@ import jax
 import jax.numpy as jnp
 from jax.typing import ArrayLike
 
-from ._frames import _assemble
+from . import _se3
+from ._frames import _assemble, invert_rigid
 from ._matrix import matmul, transpose
 from ._quaternion import to_matrix
 from ._so3 import _nearest_rotation, exp, log
 from ._validation import as_float_arrays, check_trailing_shape
 
-__all__ = ["mean", "sample_uniform", "sample_uniform_frames"]
+__all__ = ["mean", "mean_frames", "median", "sample_uniform", "sample_uniform_frames"]
 
 METHODS = ("chordal", "geodesic")
+
+
+def _weighted_set(X: ArrayLike, weights: ArrayLike | None, name: str, trailing: tuple[int, int]):
+    """`(X, w)` of a weighted set over the N axis: (..., N, *trailing) and (..., N), checked
+    and broadcast to one batch shape."""
+    if weights is None:
+        (X,) = as_float_arrays(**{name: X})
+    else:
+        X, weights = as_float_arrays(**{name: X, "weights": weights})
+    check_trailing_shape(X, name, trailing)
+    if X.ndim < 3:
+        raise ValueError(
+            f"{name} must have shape (..., N, {trailing[0]}, {trailing[1]}), got {tuple(X.shape)}"
+        )
+    w = jnp.ones(X.shape[:-2], X.dtype) if weights is None else weights
+    if w.shape[-1:] != X.shape[-3:-2]:
+        raise ValueError(
+            f"weights must have shape (..., {X.shape[-3]}) to match {name} {tuple(X.shape)}, "
+            f"got {tuple(w.shape)}"
+        )
+    batch = jnp.broadcast_shapes(X.shape[:-3], w.shape[:-1])
+    return jnp.broadcast_to(X, batch + X.shape[-3:]), jnp.broadcast_to(w, batch + w.shape[-1:])
+
+
+def _check_options(method: str, iterations: int) -> None:
+    if method not in METHODS:
+        raise ValueError(f"method must be one of {METHODS}, got {method!r}")
+    if iterations < 1:
+        raise ValueError(f"iterations must be >= 1, got {iterations}")
+
+
+def _chordal(R: jax.Array, w: jax.Array) -> jax.Array:
+    return _nearest_rotation(jnp.sum(w[..., None, None] * R, axis=-3))
+
+
+def _tangents(A: jax.Array, R: jax.Array) -> jax.Array:
+    """(..., N, 3) `log(A^T R_i)` of the set R (..., N, 3, 3) seen from A (..., 3, 3)."""
+    return log(matmul(transpose(A)[..., None, :, :], R))
 
 
 def mean(
@@ -52,34 +91,88 @@ def mean(
     Raises:
       ValueError: bad shapes, an unknown method, iterations < 1.
     """
-    if method not in METHODS:
-        raise ValueError(f"method must be one of {METHODS}, got {method!r}")
-    if iterations < 1:
-        raise ValueError(f"iterations must be >= 1, got {iterations}")
-    if weights is None:
-        (R,) = as_float_arrays(R=R)
-    else:
-        R, weights = as_float_arrays(R=R, weights=weights)
-    check_trailing_shape(R, "R", (3, 3))
-    if R.ndim < 3:
-        raise ValueError(f"R must have shape (..., N, 3, 3), got {tuple(R.shape)}")
-    w = jnp.ones(R.shape[:-2], R.dtype) if weights is None else weights
-    if w.shape[-1:] != R.shape[-3:-2]:
-        raise ValueError(
-            f"weights must have shape (..., {R.shape[-3]}) to match R {tuple(R.shape)}, got "
-            f"{tuple(w.shape)}"
-        )
-    batch = jnp.broadcast_shapes(R.shape[:-3], w.shape[:-1])
-    R = jnp.broadcast_to(R, batch + R.shape[-3:])
-    w = jnp.broadcast_to(w, batch + w.shape[-1:])
-    M = jnp.sum(w[..., None, None] * R, axis=-3)
-    average = _nearest_rotation(M)
+    _check_options(method, iterations)
+    R, w = _weighted_set(R, weights, "R", (3, 3))
+    average = _chordal(R, w)
     if method == "geodesic":
         total = jnp.sum(w, axis=-1)[..., None]
 
         def step(_, A):
-            steps = log(matmul(transpose(A)[..., None, :, :], R))
-            return matmul(A, exp(jnp.sum(w[..., None] * steps, axis=-2) / total))
+            return matmul(A, exp(jnp.sum(w[..., None] * _tangents(A, R), axis=-2) / total))
+
+        average = jax.lax.fori_loop(0, iterations, step, average)
+    return average
+
+
+def median(R: ArrayLike, weights: ArrayLike | None = None, *, iterations: int = 50) -> jax.Array:
+    """The weighted geodesic median of sets of rotations: the minimiser of
+    `sum_i w_i |log(R^T R_i)|`, robust to outlying rotations.
+
+    Weiszfeld's iteration on the manifold, `R <- R exp(sum_i w_i v_i / |v_i| / sum_i w_i /
+    |v_i|)` with `v_i = log(R^T R_i)`, from the chordal mean (Hartley et al., "L1 rotation
+    averaging using the Weiszfeld algorithm", CVPR 2011); a rotation the iterate reaches (where
+    `|v_i|` vanishes) is left out of that step.
+
+    Args:
+      R: (..., N, 3, 3) rotation matrices; the median is over the N axis.
+      weights: optional (..., N) non-negative weights (default all one).
+      iterations: Weiszfeld steps.
+
+    Returns:
+      (..., 3, 3) rotation matrices.
+
+    Raises:
+      ValueError: bad shapes, iterations < 1.
+    """
+    _check_options("geodesic", iterations)
+    R, w = _weighted_set(R, weights, "R", (3, 3))
+    tiny = jnp.finfo(R.dtype).eps
+
+    def step(_, A):
+        v = _tangents(A, R)
+        norm = jnp.sqrt(jnp.sum(v * v, axis=-1))
+        far = norm > tiny
+        u = jnp.where(far, w / jnp.where(far, norm, 1.0), 0.0)
+        total = jnp.maximum(jnp.sum(u, axis=-1), tiny)[..., None]
+        return matmul(A, exp(jnp.sum(u[..., None] * v, axis=-2) / total))
+
+    return jax.lax.fori_loop(0, iterations, step, _chordal(R, w))
+
+
+def mean_frames(
+    T: ArrayLike,
+    weights: ArrayLike | None = None,
+    *,
+    method: str = "chordal",
+    iterations: int = 20,
+) -> jax.Array:
+    """The weighted mean of sets of rigid frames.
+
+    Args:
+      T: (..., N, 4, 4) rigid frames; the mean is over the N axis.
+      weights: optional (..., N) non-negative weights (default all one).
+      method: "chordal" (the rotations' chordal mean and the translations' weighted mean:
+        the minimiser of `sum_i w_i (|R - R_i|_F^2 + |t - t_i|^2)`) or "geodesic" (the Karcher
+        mean in SE(3)'s exponential coordinates, `T <- T exp(sum_i w_i log(T^-1 T_i) / sum_i
+        w_i)`, `iterations` steps from the chordal mean).
+      iterations: fixed-point steps of the geodesic mean.
+
+    Returns:
+      (..., 4, 4) rigid frames.
+
+    Raises:
+      ValueError: bad shapes, an unknown method, iterations < 1.
+    """
+    _check_options(method, iterations)
+    T, w = _weighted_set(T, weights, "T", (4, 4))
+    total = jnp.sum(w, axis=-1)[..., None]
+    t = jnp.sum(w[..., None] * T[..., :3, 3], axis=-2) / total
+    average = _assemble(_chordal(T[..., :3, :3], w), t)
+    if method == "geodesic":
+
+        def step(_, A):
+            xi = _se3.log(matmul(invert_rigid(A)[..., None, :, :], T))
+            return matmul(A, _se3.exp(jnp.sum(w[..., None] * xi, axis=-2) / total))
 
         average = jax.lax.fori_loop(0, iterations, step, average)
     return average

@@ -11,6 +11,7 @@ left_jacobian = public(_se3.left_jacobian)
 left_jacobian_inverse = public(_se3.left_jacobian_inverse)
 local = public(_se3.local)
 log = public(_se3.log)
+mean = public(_averaging.mean_frames, static_argnames=("method", "iterations"))
 retract = public(_se3.retract)
 right_jacobian = public(_se3.right_jacobian)
 right_jacobian_inverse = public(_se3.right_jacobian_inverse)
@@ -26,6 +27,7 @@ __all__ = [
     "left_jacobian_inverse",
     "local",
     "log",
+    "mean",
     "retract",
     "right_jacobian",
     "right_jacobian_inverse",

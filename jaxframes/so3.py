@@ -22,6 +22,7 @@ left_jacobian = public(_so3.left_jacobian)
 left_jacobian_inverse = public(_so3.left_jacobian_inverse)
 log = public(_so3.log)
 mean = public(_averaging.mean, static_argnames=("method", "iterations"))
+median = public(_averaging.median, static_argnames=("iterations",))
 to_rotvec = log
 project = public(_so3.project)
 right_jacobian = public(_so3.right_jacobian)
@@ -44,6 +45,7 @@ __all__ = [
     "left_jacobian_inverse",
     "log",
     "mean",
+    "median",
     "project",
     "right_jacobian",
     "right_jacobian_inverse",

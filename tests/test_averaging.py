@@ -92,3 +92,39 @@ def test_uniform_frames():
     assert stats.kstest(t[:, 0], stats.uniform(-3, 6).cdf).pvalue > 1e-3
     angle = np.arccos(np.clip((np.trace(T[:, :3, :3], axis1=-2, axis2=-1) - 1) / 2, -1, 1))
     assert stats.kstest(angle, lambda x: (x - np.sin(x)) / np.pi).pvalue > 1e-3
+
+
+def test_geodesic_median_is_robust_and_a_fixed_point():
+    """20 rotations near a centre and 8 far off: the median stays by the centre (the mean does
+    not), and its Weiszfeld condition `sum_i w_i v_i / |v_i|` vanishes."""
+    rng = np.random.default_rng(3)
+    centre = Rotation.random(random_state=rng)
+    near = centre * Rotation.from_rotvec(0.05 * rng.normal(size=(20, 3)))
+    far = Rotation.random(8, random_state=rng)
+    R = np.concatenate([near.as_matrix(), far.as_matrix()])
+    M = np.asarray(jf.so3.median(R, iterations=200))
+    to_centre = np.linalg.norm((Rotation.from_matrix(M) * centre.inv()).as_rotvec())
+    mean_to_centre = np.linalg.norm(
+        (Rotation.from_matrix(np.asarray(jf.so3.mean(R))) * centre.inv()).as_rotvec()
+    )
+    assert to_centre < 0.06 and mean_to_centre > 3 * to_centre, (to_centre, mean_to_centre)
+    v = np.asarray(jf.so3.log(M.T[None] @ R))
+    g = np.sum(v / np.linalg.norm(v, axis=-1, keepdims=True), axis=0)
+    assert np.linalg.norm(g) < 1e-6, g
+
+
+def test_frame_means():
+    rng = np.random.default_rng(4)
+    R = _spread(rng, 40, 0.4)
+    t = rng.normal(size=(40, 3)) + [5.0, -2.0, 1.0]
+    T = np.zeros((40, 4, 4))
+    T[:, :3, :3], T[:, :3, 3], T[:, 3, 3] = R, t, 1.0
+    w = rng.uniform(0.5, 1.5, 40)
+    chordal = np.asarray(jf.se3.mean(T, w))
+    np.testing.assert_allclose(
+        chordal[:3, :3], Rotation.from_matrix(R).mean(weights=w).as_matrix(), atol=1e-12
+    )
+    np.testing.assert_allclose(chordal[:3, 3], np.average(t, axis=0, weights=w), atol=1e-12)
+    geodesic = np.asarray(jf.se3.mean(T, w, method="geodesic", iterations=40))
+    xi = np.asarray(jf.se3.log(np.linalg.inv(geodesic)[None] @ T))
+    assert np.abs(np.einsum("n,ni->i", w, xi)).max() < 1e-10

@@ -88,6 +88,7 @@ ARGS: dict[str, tuple[tuple, dict]] = {
     "so3.left_jacobian": ((_p,), {}),
     "so3.left_jacobian_inverse": ((np.array([0.3, -0.2, 0.5]),), {}),
     "so3.log": ((_R,), {}),
+    "so3.median": ((np.stack([_R, _R2, _R]), np.array([1.0, 2.0, 1.0])), {"iterations": 3}),
     "so3.mean": (
         (np.stack([_R, _R2]), np.array([1.0, 2.0])),
         {"method": "geodesic", "iterations": 3},
@@ -106,6 +107,10 @@ ARGS: dict[str, tuple[tuple, dict]] = {
     "se3.left_jacobian_inverse": ((np.array([0.5, -1.0, 2.0, 0.3, -0.2, 0.5]),), {}),
     "se3.local": ((_T, _T2), {}),
     "se3.log": ((_T,), {}),
+    "se3.mean": (
+        (np.stack([_T, _T2]), np.array([1.0, 2.0])),
+        {"method": "geodesic", "iterations": 3},
+    ),
     "se3.retract": ((_T, np.array([0.5, -1.0, 2.0, 0.3, -0.2, 0.5])), {}),
     "se3.right_jacobian": ((np.array([0.5, -1.0, 2.0, 0.3, -0.2, 0.5]),), {}),
     "se3.right_jacobian_inverse": ((np.array([0.5, -1.0, 2.0, 0.3, -0.2, 0.5]),), {}),
