@@ -245,6 +245,48 @@ def _log_angle(w: jax.Array, n_sq: jax.Array) -> tuple[jax.Array, jax.Array, jax
     return f, c, g
 
 
+def quaternion_from_rotvec(phi: ArrayLike) -> jax.Array:
+    """Unit quaternions of rotation vectors, without a matrix in between.
+
+    `q = (cos(theta / 2), sin(theta / 2) phi / theta)` with `theta = |phi|`, by the
+    coefficient functions of `exp` at the half angle (series near 0: exact values and
+    gradients there). Angles above pi give `w < 0`: the quaternion of the exponential, not the
+    canonical one (`quaternion.canonicalize` makes it so).
+
+    Args:
+      phi: (..., 3) rotation vectors.
+
+    Returns:
+      (..., 4) unit quaternions, wxyz.
+    """
+    phi = _vector_arg(phi, "phi")
+    half = 0.5 * phi
+    a, b = _coefficients(half, "ab")
+    # cos t = 1 - t^2 (1 - cos t) / t^2: smooth in t^2, no square root at 0.
+    w = 1 - _squared_angle(half) * b
+    return jnp.concatenate([w, a * half], axis=-1)
+
+
+def rotvec_from_quaternion(q: ArrayLike) -> jax.Array:
+    """Rotation vectors of quaternions (any non-zero length), without a matrix in between.
+
+    `phi = 2 atan2(|u|, w) u / |u|` for the quaternion with `w >= 0` (`q` or `-q`), so the
+    angle is in [0, pi], as `log` gives; the same formula as `log`, exact to rounding
+    everywhere, `u = 0` included.
+
+    Args:
+      q: (..., 4) quaternions, wxyz.
+
+    Returns:
+      (..., 3) rotation vectors.
+    """
+    q = _quaternion._quaternion_arg(q)
+    q = q * jnp.where(q[..., :1] < 0, -1.0, 1.0)
+    w, u = q[..., 0], q[..., 1:]
+    f, _, _ = log_angle(w, _squared_angle(u)[..., 0])
+    return f[..., None] * u
+
+
 def left_jacobian(phi: ArrayLike) -> jax.Array:
     """Left Jacobian `Jl(phi)`: `exp(phi + d) ~= exp(Jl(phi) d) @ exp(phi)`.
 

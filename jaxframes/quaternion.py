@@ -1,26 +1,30 @@
 """Unit quaternions (..., 4) in wxyz order (scalar first), Hamilton product."""
 
-from . import _quaternion
+from . import _quaternion, _so3
 from ._jit import public
 
 canonicalize = public(_quaternion.canonicalize)
 conjugate = public(_quaternion.conjugate)
 from_matrix = public(_quaternion.from_matrix)
+from_rotvec = public(_so3.quaternion_from_rotvec)
 from_xyzw = public(_quaternion.from_xyzw)
 multiply = public(_quaternion.multiply)
 normalize = public(_quaternion.normalize)
 rotate = public(_quaternion.rotate)
 to_matrix = public(_quaternion.to_matrix)
+to_rotvec = public(_so3.rotvec_from_quaternion)
 to_xyzw = public(_quaternion.to_xyzw)
 
 __all__ = [
     "canonicalize",
     "conjugate",
     "from_matrix",
+    "from_rotvec",
     "from_xyzw",
     "multiply",
     "normalize",
     "rotate",
     "to_matrix",
+    "to_rotvec",
     "to_xyzw",
 ]

@@ -123,6 +123,8 @@ ARGS: dict[str, tuple[tuple, dict]] = {
     "quaternion.normalize": ((2 * _q,), {}),
     "quaternion.rotate": ((_q, _p), {}),
     "quaternion.to_matrix": ((_q,), {}),
+    "quaternion.from_rotvec": ((np.array([0.3, -0.2, 0.5]),), {}),
+    "quaternion.to_rotvec": ((_q,), {}),
     "quaternion.to_xyzw": ((_q,), {}),
     "camera.distort": ((np.array([0.1, -0.2]), _dist), {}),
     "camera.in_front": ((_p,), {}),

@@ -630,3 +630,35 @@ def test_bad_shapes_raise_value_error(name, index):
     for f in (fn, jax.jit(fn)):
         with pytest.raises(ValueError, match=rf"^{arg} .*{re.escape(str(bad.shape))}"):
             f(*args)
+
+
+@pytest.mark.parametrize("dtype, atol", [(np.float64, 1e-15), (np.float32, 3e-7)])
+def test_rotvec_conversions_without_a_matrix(dtype, atol):
+    """Against SciPy at random, tiny and near-half-turn angles; values and finite gradients at
+    angle 0; a round trip."""
+    rng = np.random.default_rng(7)
+    axes = rng.normal(size=(300, 3))
+    axes /= np.linalg.norm(axes, axis=-1, keepdims=True)
+    angles = np.concatenate(
+        [
+            rng.uniform(0, np.pi, 100),
+            10.0 ** rng.uniform(-12, -3, 100),
+            np.pi - 10.0 ** rng.uniform(-7, -2, 100),
+        ]
+    )
+    phi = axes * angles[:, None]
+    q = np.asarray(quaternion.from_rotvec(phi.astype(dtype)))
+    assert q.dtype == dtype
+    reference = Rotation.from_rotvec(phi).as_quat(canonical=True)[:, [3, 0, 1, 2]]
+    np.testing.assert_allclose(q, reference, atol=atol, rtol=0)
+    back = np.asarray(quaternion.to_rotvec(reference.astype(dtype)))
+    np.testing.assert_allclose(back, phi, atol=10 * atol * np.pi, rtol=0)
+    np.testing.assert_allclose(
+        np.asarray(quaternion.to_rotvec(-reference.astype(dtype))), back, atol=atol
+    )
+    zero = jnp.zeros(3, dtype)
+    np.testing.assert_array_equal(np.asarray(quaternion.from_rotvec(zero)), [1, 0, 0, 0])
+    J = np.asarray(jax.jacfwd(quaternion.from_rotvec)(zero))
+    np.testing.assert_allclose(J, np.vstack([np.zeros(3), 0.5 * np.eye(3)]), atol=atol)
+    J = np.asarray(jax.jacfwd(quaternion.to_rotvec)(jnp.asarray([1, 0, 0, 0], dtype)))
+    np.testing.assert_allclose(J, np.hstack([np.zeros((3, 1)), 2 * np.eye(3)]), atol=atol)
