@@ -432,8 +432,42 @@ def slerp(R_0: ArrayLike, R_1: ArrayLike, s: ArrayLike) -> jax.Array:
     check_trailing_shape(R_0, "R_0", (3, 3))
     check_trailing_shape(R_1, "R_1", (3, 3))
     R_0, R_1, s = align_batch((R_0, 2, "R_0"), (R_1, 2, "R_1"), (s, 0, "s"))
-    phi = log(matmul(transpose(R_0), R_1))
-    return matmul(R_0, exp(s[..., None] * phi))
+    return retract(R_0, s[..., None] * local(R_0, R_1))
+
+
+def retract(R: ArrayLike, delta: ArrayLike) -> jax.Array:
+    """Right perturbation `R @ exp(delta)`: moves `R_a_b` by a rotation vector in frame `b`.
+
+    Args:
+      R: (..., 3, 3) rotation matrices.
+      delta: (..., 3) rotation vectors; leading axes broadcast against `R`.
+
+    Returns:
+      (..., 3, 3) rotation matrices.
+    """
+    R, delta = as_float_arrays(R=R, delta=delta)
+    check_trailing_shape(R, "R", (3, 3))
+    check_trailing_shape(delta, "delta", (3,))
+    R, delta = align_batch((R, 2, "R"), (delta, 1, "delta"))
+    return matmul(R, exp(delta))
+
+
+def local(R_0: ArrayLike, R_1: ArrayLike) -> jax.Array:
+    """The rotation vector from `R_0` to `R_1`: `log(R_0^T @ R_1)`, so `retract(R_0,
+    local(R_0, R_1))` is `R_1`.
+
+    Args:
+      R_0: (..., 3, 3) rotation matrices.
+      R_1: (..., 3, 3) rotation matrices; leading axes broadcast against `R_0`.
+
+    Returns:
+      (..., 3) rotation vectors in the frame of `R_0`, angle in [0, pi].
+    """
+    R_0, R_1 = as_float_arrays(R_0=R_0, R_1=R_1)
+    check_trailing_shape(R_0, "R_0", (3, 3))
+    check_trailing_shape(R_1, "R_1", (3, 3))
+    R_0, R_1 = align_batch((R_0, 2, "R_0"), (R_1, 2, "R_1"))
+    return log(matmul(transpose(R_0), R_1))
 
 
 def to_6d(R: ArrayLike) -> jax.Array:

@@ -20,11 +20,13 @@ from_6d = public(_so3.from_6d)
 hat = public(_so3.hat)
 left_jacobian = public(_so3.left_jacobian)
 left_jacobian_inverse = public(_so3.left_jacobian_inverse)
+local = public(_so3.local)
 log = public(_so3.log)
 mean = public(_averaging.mean, static_argnames=("method", "iterations"))
 median = public(_averaging.median, static_argnames=("iterations",))
 to_rotvec = log
 project = public(_so3.project)
+retract = public(_so3.retract)
 right_jacobian = public(_so3.right_jacobian)
 right_jacobian_inverse = public(_so3.right_jacobian_inverse)
 sample_uniform = _averaging.sample_uniform
@@ -43,10 +45,12 @@ __all__ = [
     "hat",
     "left_jacobian",
     "left_jacobian_inverse",
+    "local",
     "log",
     "mean",
     "median",
     "project",
+    "retract",
     "right_jacobian",
     "right_jacobian_inverse",
     "sample_uniform",

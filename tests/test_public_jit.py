@@ -88,6 +88,8 @@ ARGS: dict[str, tuple[tuple, dict]] = {
     "so3.left_jacobian": ((_p,), {}),
     "so3.left_jacobian_inverse": ((np.array([0.3, -0.2, 0.5]),), {}),
     "so3.log": ((_R,), {}),
+    "so3.local": ((_R, _R2), {}),
+    "so3.retract": ((_R, np.array([0.3, -0.2, 0.5])), {}),
     "so3.median": ((np.stack([_R, _R2, _R]), np.array([1.0, 2.0, 1.0])), {"iterations": 3}),
     "so3.mean": (
         (np.stack([_R, _R2]), np.array([1.0, 2.0])),

@@ -1092,3 +1092,15 @@ def test_log_angle_matches_mpmath(dtype):
         grad_error = np.abs(grad - expected_grad) / grad_scales
         assert np.all(np.isfinite(grad))
         assert np.max(grad_error) < grad_bound * eps, (name, np.max(grad_error, axis=2) / eps)
+
+
+def test_retract_and_local_are_inverse_and_match_scipy():
+    rng = np.random.default_rng(11)
+    R0 = Rotation.random(50, random_state=rng)
+    delta = rng.normal(size=(50, 3))
+    delta *= np.minimum(1.0, 3.0 / np.linalg.norm(delta, axis=-1, keepdims=True))  # |delta| < pi
+    R1 = np.asarray(so3.retract(R0.as_matrix(), delta))
+    np.testing.assert_allclose(R1, (R0 * Rotation.from_rotvec(delta)).as_matrix(), atol=1e-14)
+    np.testing.assert_allclose(np.asarray(so3.local(R0.as_matrix(), R1)), delta, atol=1e-12)
+    with pytest.raises(ValueError, match=r"delta must have shape \(\.\.\., 3\)"):
+        so3.retract(R0.as_matrix(), delta[:, :2])
