@@ -12,7 +12,9 @@ from . import lsq as lsq
 from . import optim as optim
 from . import pose as pose
 from . import quaternion as quaternion
+from . import se2 as se2
 from . import se3 as se3
+from . import so2 as so2
 from . import so3 as so3
 from . import trajectory as trajectory
 from ._checking import checked as checked
@@ -61,7 +63,9 @@ __all__ = [
     "quaternion",
     "relative",
     "rotation",
+    "se2",
     "se3",
+    "so2",
     "so3",
     "to_homogeneous",
     "to_local",

@@ -24,6 +24,8 @@ _NAMESPACES = {
     "jf": jf,
     "so3": jf.so3,
     "se3": jf.se3,
+    "so2": jf.so2,
+    "se2": jf.se2,
     "quaternion": jf.quaternion,
     "camera": jf.camera,
     "optim": jf.optim,
@@ -53,6 +55,8 @@ _T2 = np.asarray(jf.se3.exp(np.array([-1.0, 0.2, 0.1, -0.1, 0.7, 0.2])))
 _q = np.array([0.8, 0.2, -0.4, 0.4]) / np.linalg.norm([0.8, 0.2, -0.4, 0.4])
 _q2 = np.array([0.1, -0.7, 0.5, 0.5]) / np.linalg.norm([0.1, -0.7, 0.5, 0.5])
 _K = np.array([[500.0, 0.0, 320.0], [0.0, 480.0, 240.0], [0.0, 0.0, 1.0]])
+_R2d = np.array([[np.cos(0.7), -np.sin(0.7)], [np.sin(0.7), np.cos(0.7)]])
+_T2d = np.array([[np.cos(0.7), -np.sin(0.7), 0.5], [np.sin(0.7), np.cos(0.7), -1.0], [0, 0, 1.0]])
 _p = np.array([0.3, -0.2, 4.0])
 _dist = np.array([0.1, -0.05, 0.001, 0.002, 0.01])
 
@@ -117,6 +121,24 @@ ARGS: dict[str, tuple[tuple, dict]] = {
     "se3.right_jacobian": ((np.array([0.5, -1.0, 2.0, 0.3, -0.2, 0.5]),), {}),
     "se3.right_jacobian_inverse": ((np.array([0.5, -1.0, 2.0, 0.3, -0.2, 0.5]),), {}),
     "se3.vee": ((np.asarray(jf.se3.hat(np.arange(6.0))),), {}),
+    "so2.exp": ((np.array([0.7]),), {}),
+    "so2.from_angle": ((np.array(0.7),), {}),
+    "so2.hat": ((np.array([0.7]),), {}),
+    "so2.interpolate": ((_R2d, _R2d.T, np.array(0.3)), {}),
+    "so2.local": ((_R2d, _R2d.T), {}),
+    "so2.log": ((_R2d,), {}),
+    "so2.retract": ((_R2d, np.array([0.2])), {}),
+    "so2.to_angle": ((_R2d,), {}),
+    "so2.vee": ((_R2d - _R2d.T,), {}),
+    "se2.adjoint": ((_T2d,), {}),
+    "se2.exp": ((np.array([0.5, -1.0, 0.7]),), {}),
+    "se2.hat": ((np.array([0.5, -1.0, 0.7]),), {}),
+    "se2.interpolate": ((_T2d, np.eye(3), np.array(0.3)), {}),
+    "se2.invert": ((_T2d,), {}),
+    "se2.local": ((_T2d, np.eye(3)), {}),
+    "se2.log": ((_T2d,), {}),
+    "se2.retract": ((_T2d, np.array([0.5, -1.0, 0.7])), {}),
+    "se2.vee": ((np.array([[0.0, -0.7, 0.5], [0.7, 0.0, -1.0], [0.0, 0.0, 0.0]]),), {}),
     "quaternion.canonicalize": ((-_q,), {}),
     "quaternion.conjugate": ((_q,), {}),
     "quaternion.from_matrix": ((_R,), {}),
