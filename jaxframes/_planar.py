@@ -33,6 +33,10 @@ __all__ = [
     "se2_hat",
     "se2_vee",
     "se2_adjoint",
+    "se2_left_jacobian",
+    "se2_left_jacobian_inverse",
+    "se2_right_jacobian",
+    "se2_right_jacobian_inverse",
     "se2_invert",
     "se2_retract",
     "se2_local",
@@ -116,14 +120,18 @@ def so2_interpolate(R_0: ArrayLike, R_1: ArrayLike, s: ArrayLike) -> jax.Array:
     return so2_retract(R_0, s[..., None] * so2_local(R_0, R_1))
 
 
-# Taylor series in theta^2: a = sin t / t, b / t = (1 - cos t) / t^2, c = d cot d (d = t / 2).
+# Taylor series in theta^2: a = sin t / t, b / t = (1 - cos t) / t^2, c = d cot d (d = t / 2),
+# e / t = (t - sin t) / t^3.
 _A = (1.0, -1 / 6, 1 / 120, -1 / 5040)
 _B = (0.5, -1 / 24, 1 / 720, -1 / 40320)
 _C = (1.0, -1 / 12, -1 / 720, -1 / 30240)
+_E = (1 / 6, -1 / 120, 1 / 5040, -1 / 362880)
 
 
-def _coefficients(theta: jax.Array) -> tuple[jax.Array, jax.Array, jax.Array]:
-    """`(a, b, c)` of `V` and `V^-1` (module docstring) at angles (...)."""
+def _coefficients(theta: jax.Array) -> tuple[jax.Array, jax.Array, jax.Array, jax.Array]:
+    """`(a, b, c, e)` at angles (...): `a = sin t / t`, `b = (1 - cos t) / t`, `c = (t / 2)
+    cot(t / 2)` (of `V` and `V^-1`, module docstring) and `e = (t - sin t) / t^2` (of the
+    Jacobians)."""
     t_sq = theta * theta
     small = t_sq < small_angle_threshold(theta.dtype) ** 2
     t = jnp.where(small, 1.0, theta)
@@ -132,7 +140,8 @@ def _coefficients(theta: jax.Array) -> tuple[jax.Array, jax.Array, jax.Array]:
     a = jnp.where(small, horner(t_sq, _A), sin / t)
     b = jnp.where(small, horner(t_sq, _B) * theta, 2 * half_sin * half_sin / t)
     c = jnp.where(small, horner(t_sq, _C), 0.5 * t * half_cos / half_sin)
-    return a, b, c
+    e = jnp.where(small, horner(t_sq, _E) * theta, (t - sin) / (t * t))
+    return a, b, c, e
 
 
 def _frame(R: jax.Array, t: jax.Array) -> jax.Array:
@@ -146,7 +155,7 @@ def se2_exp(xi: ArrayLike) -> jax.Array:
     """SE(2)'s exponential: (..., 3) tangents `(v_x, v_y, theta)` to (..., 3, 3) frames."""
     xi = _arg(xi, "xi", (3,))
     vx, vy, theta = xi[..., 0], xi[..., 1], xi[..., 2]
-    a, b, _ = _coefficients(theta)
+    a, b, _, _ = _coefficients(theta)
     t = jnp.stack([a * vx - b * vy, b * vx + a * vy], axis=-1)
     return _frame(_rotation(jnp.cos(theta), jnp.sin(theta)), t)
 
@@ -155,10 +164,49 @@ def se2_log(T: ArrayLike) -> jax.Array:
     """SE(2)'s logarithm: (..., 3, 3) frames to (..., 3) tangents, theta in (-pi, pi]."""
     T = _arg(T, "T", (3, 3))
     theta = _angle(T[..., :2, :2])
-    _, _, c = _coefficients(theta)
+    _, _, c, _ = _coefficients(theta)
     d = 0.5 * theta
     tx, ty = T[..., 0, 2], T[..., 1, 2]
     return jnp.stack([c * tx + d * ty, -d * tx + c * ty, theta], axis=-1)
+
+
+def _jacobian(xi: jax.Array, side: float, inverse: bool) -> jax.Array:
+    """SE(2)'s right (side +1) or left (side -1) Jacobian `[[A, c], [0, 1]]`, or its inverse
+    `[[A^-1, -A^-1 c], [0, 1]]` (Sola et al. 2018, eqs. 163-164): `A = [[a, s b], [-s b,
+    a]]`, `c = (rho_1 e - s rho_2 h, s rho_1 h + rho_2 e)` with `h = b / theta`, `e` as in
+    `_coefficients`; `Jl(xi) = Jr(-xi)`."""
+    r1, r2, theta = xi[..., 0], xi[..., 1], xi[..., 2]
+    a, b, _, e = _coefficients(theta)
+    small = theta * theta < small_angle_threshold(theta.dtype) ** 2
+    h = jnp.where(small, horner(theta * theta, _B), b / jnp.where(small, 1.0, theta))
+    A = [[a, side * b], [-side * b, a]]
+    c = [r1 * e - side * r2 * h, side * r1 * h + r2 * e]
+    if inverse:
+        det = a * a + b * b  # (sin(t/2) / (t/2))^2 >= 4 / pi^2 for |t| <= pi
+        A = [[A[1][1] / det, -A[0][1] / det], [-A[1][0] / det, A[0][0] / det]]
+        c = [-(A[0][0] * c[0] + A[0][1] * c[1]), -(A[1][0] * c[0] + A[1][1] * c[1])]
+    return _frame(jnp.stack([jnp.stack(row, axis=-1) for row in A], axis=-2), jnp.stack(c, -1))
+
+
+def se2_right_jacobian(xi: ArrayLike) -> jax.Array:
+    """(..., 3, 3) right Jacobian: `exp(xi + d) ~= exp(xi) @ exp(Jr(xi) d)`."""
+    return _jacobian(_arg(xi, "xi", (3,)), 1.0, False)
+
+
+def se2_left_jacobian(xi: ArrayLike) -> jax.Array:
+    """(..., 3, 3) left Jacobian: `exp(xi + d) ~= exp(Jl(xi) d) @ exp(xi)`; `Jl(xi) =
+    Jr(-xi)`."""
+    return _jacobian(_arg(xi, "xi", (3,)), -1.0, False)
+
+
+def se2_right_jacobian_inverse(xi: ArrayLike) -> jax.Array:
+    """(..., 3, 3) inverse of `se2_right_jacobian`, in closed form."""
+    return _jacobian(_arg(xi, "xi", (3,)), 1.0, True)
+
+
+def se2_left_jacobian_inverse(xi: ArrayLike) -> jax.Array:
+    """(..., 3, 3) inverse of `se2_left_jacobian`, in closed form."""
+    return _jacobian(_arg(xi, "xi", (3,)), -1.0, True)
 
 
 def se2_hat(xi: ArrayLike) -> jax.Array:

@@ -9,9 +9,27 @@ exp = public(_planar.se2_exp)
 hat = public(_planar.se2_hat)
 interpolate = public(_planar.se2_interpolate)
 invert = public(_planar.se2_invert)
+left_jacobian = public(_planar.se2_left_jacobian)
+left_jacobian_inverse = public(_planar.se2_left_jacobian_inverse)
 local = public(_planar.se2_local)
 log = public(_planar.se2_log)
 retract = public(_planar.se2_retract)
+right_jacobian = public(_planar.se2_right_jacobian)
+right_jacobian_inverse = public(_planar.se2_right_jacobian_inverse)
 vee = public(_planar.se2_vee)
 
-__all__ = ["adjoint", "exp", "hat", "interpolate", "invert", "local", "log", "retract", "vee"]
+__all__ = [
+    "adjoint",
+    "exp",
+    "hat",
+    "interpolate",
+    "invert",
+    "left_jacobian",
+    "left_jacobian_inverse",
+    "local",
+    "log",
+    "retract",
+    "right_jacobian",
+    "right_jacobian_inverse",
+    "vee",
+]

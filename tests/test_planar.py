@@ -136,3 +136,39 @@ def test_interpolate_angles_and_bad_input():
         jf.se2.exp(np.zeros(6))
     with pytest.raises(ValueError, match=r"T must have shape \(\.\.\., 3, 3\)"):
         jf.se2.log(np.eye(4))
+
+
+@pytest.mark.parametrize("dtype, atol", [(np.float64, 1e-8), (np.float32, 2e-3)])
+def test_jacobians_against_finite_differences_and_gtsam(dtype, atol):
+    """`local(exp(xi), exp(xi + h d)) / h -> Jr d` (and the left one, and the inverses), at
+    angle 0, tiny and generic angles; the right Jacobian equals GTSAM's ExpmapDerivative."""
+    xs = np.array([[0.3, -0.2, 0.0], [0.3, -0.2, 1e-9], [1.0, 2.0, 0.7], [-1.0, 0.5, -2.5]])
+    for xi in xs:
+        Jr = np.asarray(jf.se2.right_jacobian(xi.astype(dtype)), np.float64)
+        Jl = np.asarray(jf.se2.left_jacobian(xi.astype(dtype)), np.float64)
+        h = 1e-6
+        T = np.asarray(jf.se2.exp(xi))
+        right = np.stack(
+            [np.asarray(jf.se2.local(T, jf.se2.exp(xi + h * d))) / h for d in np.eye(3)], -1
+        )
+        left = np.stack(
+            [
+                np.asarray(
+                    jf.se2.log(np.asarray(jf.se2.exp(xi + h * d)) @ np.asarray(jf.se2.invert(T)))
+                )
+                / h
+                for d in np.eye(3)
+            ],
+            -1,
+        )
+        np.testing.assert_allclose(Jr, right, atol=atol + 1e-5)
+        np.testing.assert_allclose(Jl, left, atol=atol + 1e-5)
+        np.testing.assert_allclose(
+            np.asarray(jf.se2.left_jacobian(-xi)), np.asarray(jf.se2.right_jacobian(xi)), atol=1e-15
+        )
+        for J, inverse in ((Jr, jf.se2.right_jacobian_inverse), (Jl, jf.se2.left_jacobian_inverse)):
+            np.testing.assert_allclose(
+                np.asarray(inverse(xi.astype(dtype))) @ J, np.eye(3), atol=atol
+            )
+        if abs(xi[2]) > 1e-3:
+            np.testing.assert_allclose(Jr, gtsam.Pose2.ExpmapDerivative(xi), atol=atol)
