@@ -389,6 +389,8 @@ FUNCTIONS = {
     "rotate": (quaternion.rotate, lambda q, dt: (q.astype(dt), _vectors(len(q)).astype(dt))),
     "to_matrix": (quaternion.to_matrix, lambda q, dt: (q.astype(dt),)),
     "to_xyzw": (quaternion.to_xyzw, lambda q, dt: (q.astype(dt),)),
+    "from_rotvec": (quaternion.from_rotvec, lambda q, dt: (_scipy(q).as_rotvec().astype(dt),)),
+    "to_rotvec": (quaternion.to_rotvec, lambda q, dt: (q.astype(dt),)),
 }
 
 
@@ -471,9 +473,9 @@ def _central_differences(name, args):
     return fds
 
 
-# The canonical sign (w >= 0) is a branch where w = 0 (angle pi): compared at angles below
-# pi - 1e-4 only, where a step cannot cross it.
-_BRANCH_AT_W_ZERO = {"canonicalize", "normalize", "from_matrix"}
+# The canonical sign (w >= 0) is a branch where w = 0 (angle pi; to_rotvec jumps there from phi
+# to -phi): compared at angles below pi - 1e-4 only, where a step cannot cross it.
+_BRANCH_AT_W_ZERO = {"canonicalize", "normalize", "from_matrix", "to_rotvec"}
 
 
 @pytest.mark.parametrize("name", sorted(FUNCTIONS))
@@ -574,6 +576,7 @@ _EXAMPLES = {
     "q_xyzw": ([0, 0, 0, 1], np.zeros((2, 2))),
     "v": ([1, 2, 3], np.zeros((2, 4))),
     "R": ([[0, -1, 0], [1, 0, 0], [0, 0, 1]], np.zeros((3, 4))),
+    "phi": ([0, 0, 1], np.zeros((2, 4))),
 }
 ARGUMENTS = {
     "canonicalize": ["q"],
@@ -585,6 +588,8 @@ ARGUMENTS = {
     "rotate": ["q", "v"],
     "to_matrix": ["q"],
     "to_xyzw": ["q_wxyz"],
+    "from_rotvec": ["phi"],
+    "to_rotvec": ["q"],
 }
 ARGUMENT_CASES = [(name, i) for name, names in sorted(ARGUMENTS.items()) for i in range(len(names))]
 

@@ -97,9 +97,12 @@ def chunked(fn, core_ranks):
 
 
 # Jitted, for the tests of the library's own broadcasting (one compile per shape each).
-J = types.SimpleNamespace(**{name: jax.jit(getattr(se3, name)) for name in se3.__all__})
+# The means and the sampler take sets and keys, not single frames: tests/test_averaging.py.
+ELSEWHERE = {"mean", "sample_uniform"}
+NAMES = tuple(n for n in se3.__all__ if n not in ELSEWHERE)
+J = types.SimpleNamespace(**{name: jax.jit(getattr(se3, name)) for name in NAMES})
 F = types.SimpleNamespace(
-    **{name: chunked(getattr(se3, name), CORE_RANKS[name]) for name in se3.__all__},
+    **{name: chunked(getattr(se3, name), CORE_RANKS[name]) for name in NAMES},
     compose=chunked(jf.compose, CORE_RANKS["compose"]),
 )
 
@@ -712,7 +715,7 @@ def _grad_inputs(angles, seed=30):
     }
 
 
-GRAD_CASES = tuple(se3.__all__)
+GRAD_CASES = NAMES
 
 
 @pytest.mark.parametrize("dtype", DTYPES)
@@ -835,7 +838,7 @@ def _sample_args(name, batch, seed=41):
     return tuple(np.resize(a, (n,) + a.shape[1:]).reshape(batch + a.shape[1:]) for a in args)
 
 
-@pytest.mark.parametrize("name", tuple(se3.__all__))
+@pytest.mark.parametrize("name", NAMES)
 def test_jit_vmap_eager_agree(name):
     """Eager on a batch == jit(vmap(fn)) per sample (a (3, 1, 2) batch: test_broadcasting_*)."""
     fn = getattr(se3, name)
@@ -848,7 +851,7 @@ def test_jit_vmap_eager_agree(name):
 
 
 @pytest.mark.parametrize("dtype", DTYPES)
-@pytest.mark.parametrize("name", tuple(se3.__all__))
+@pytest.mark.parametrize("name", NAMES)
 def test_output_shapes_and_dtypes(name, dtype):
     """Every batch shape gives batch + core shape, in the input dtype (traced only)."""
     fn = getattr(se3, name)

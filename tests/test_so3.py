@@ -665,6 +665,8 @@ FUNCTIONS = {
     "project": (so3.project, _project_args),
     "angle_between": (so3.angle_between, _pairs_at),
     "slerp": (so3.slerp, lambda p, dt: _pairs_at(p, dt) + (np.full(len(p), 0.3, dt),)),
+    "retract": (so3.retract, lambda p, dt: (_pairs_at(p, dt)[0], p.astype(dt))),
+    "local": (so3.local, _pairs_at),
     "to_6d": (so3.to_6d, lambda p, dt: (_matrices_at(p, dt),)),
     "from_6d": (so3.from_6d, lambda p, dt: (_6d_at(p, dt),)),
     "to_quaternion": (so3.to_quaternion, lambda p, dt: (_matrices_at(p, dt),)),
@@ -679,7 +681,9 @@ FUNCTIONS = {
 
 def test_every_function_is_covered():
     aliases = {"from_rotvec", "to_rotvec"}
-    assert set(FUNCTIONS) | aliases == {n for n in so3.__all__ if "euler" not in n}
+    # The means and the sampler take sets and keys: tests/test_averaging.py.
+    elsewhere = {"mean", "median", "sample_uniform"}
+    assert set(FUNCTIONS) | aliases | elsewhere == {n for n in so3.__all__ if "euler" not in n}
 
 
 @functools.cache
@@ -773,7 +777,7 @@ def _central_differences(name, args):
 # Functions with a branch at pi (log's sign, the canonical quaternion's sign, the geodesic of
 # slerp) are compared below pi - 1e-4 only (a step must not cross the branch); angle_between
 # has a kink at 0 too, and a curvature 1 / angle that limits the differences' accuracy.
-_BRANCH_AT_PI = {"log", "to_quaternion", "to_quaternion_xyzw", "slerp", "angle_between"}
+_BRANCH_AT_PI = {"log", "local", "to_quaternion", "to_quaternion_xyzw", "slerp", "angle_between"}
 
 
 @pytest.mark.parametrize("name", sorted(FUNCTIONS))
@@ -935,6 +939,7 @@ _EXAMPLES = {
     "R_0": (np.eye(3, dtype=int).tolist(), np.zeros((2, 2))),
     "R_1": ([[0, -1, 0], [1, 0, 0], [0, 0, 1]], np.zeros((1, 9))),
     "s": (1, None),  # any batch shape; mismatches are test_binary_batch_mismatch_raises
+    "delta": ([0, 0, 1], np.zeros((2, 4))),
 }
 ARGUMENTS = {
     "exp": ["phi"],
@@ -948,6 +953,8 @@ ARGUMENTS = {
     "project": ["M"],
     "angle_between": ["R_a", "R_b"],
     "slerp": ["R_0", "R_1", "s"],
+    "retract": ["R", "delta"],
+    "local": ["R_0", "R_1"],
     "to_6d": ["R"],
     "from_6d": ["x"],
     "to_quaternion": ["R"],
