@@ -97,6 +97,7 @@ def run_jaxframes_single(dtype, T, X, uv, truth, count=20):
     args = (K.astype(dtype), X.astype(dtype), uv.astype(dtype))
     jax.block_until_ready(jf.pose.ransac(args[0], args[1][0], args[2][0], key=key))
     times, poses, found, inliers = [], [], [], []
+    count = min(count, len(T))
     for k in range(count):
         start = time.perf_counter()
         result = jf.pose.ransac(args[0], args[1][k], args[2][k], key=key, threshold=THRESHOLD)
@@ -111,7 +112,9 @@ def run_jaxframes_single(dtype, T, X, uv, truth, count=20):
     return row
 
 
-def run_opencv(T, X, uv, truth):
+def _loop(name, solve, T, X, uv, truth):
+    """A peer's loop over the problems: `solve(X_k, uv_k)` gives `(T_cam_world (3, 4), inlier
+    mask)` or None; each call timed (the total and the median call)."""
     T_est, found, inliers = (
         np.tile(np.eye(4), (len(T), 1, 1)),
         np.zeros(len(T), bool),
@@ -120,9 +123,21 @@ def run_opencv(T, X, uv, truth):
     times = []
     for k in range(len(T)):
         start = time.perf_counter()
+        result = solve(X[k], uv[k])
+        times.append(time.perf_counter() - start)
+        if result is not None:
+            T_est[k, :3], inliers[k] = result
+            found[k] = True
+    row = _row(name, T_est, found, inliers, truth, T, sum(times))
+    row["latency_ms"] = 1e3 * float(np.median(times))
+    return row
+
+
+def run_opencv(T, X, uv, truth):
+    def solve(X_k, uv_k):
         ok, r, t, idx = cv2.solvePnPRansac(
-            X[k],
-            uv[k],
+            X_k,
+            uv_k,
             K,
             None,
             iterationsCount=10000,
@@ -130,14 +145,13 @@ def run_opencv(T, X, uv, truth):
             confidence=0.9999,
             flags=cv2.SOLVEPNP_AP3P,
         )
-        if ok:
-            T_est[k, :3, :3], T_est[k, :3, 3] = cv2.Rodrigues(r)[0], t.ravel()
-            found[k] = True
-            inliers[k, idx.ravel()] = True
-        times.append(time.perf_counter() - start)
-    row = _row("OpenCV solvePnPRansac AP3P, a loop", T_est, found, inliers, truth, T, sum(times))
-    row["latency_ms"] = 1e3 * float(np.median(times))
-    return row
+        if not ok:
+            return None
+        mask = np.zeros(len(X_k), bool)
+        mask[idx.ravel()] = True
+        return np.column_stack([cv2.Rodrigues(r)[0], t.ravel()]), mask
+
+    return _loop("OpenCV solvePnPRansac AP3P, a loop", solve, T, X, uv, truth)
 
 
 def run_colmap(T, X, uv, truth):
@@ -147,24 +161,14 @@ def run_colmap(T, X, uv, truth):
     )
     options = pycolmap.AbsolutePoseEstimationOptions()
     options.ransac.max_error = THRESHOLD
-    T_est, found, inliers = (
-        np.tile(np.eye(4), (len(T), 1, 1)),
-        np.zeros(len(T), bool),
-        np.zeros(uv.shape[:2], bool),
-    )
-    times = []
-    for k in range(len(T)):
-        start = time.perf_counter()
-        result = pycolmap.estimate_and_refine_absolute_pose(uv[k] + 0.5, X[k], camera, options)
-        times.append(time.perf_counter() - start)
-        if result is not None:
-            T_est[k, :3, :] = result["cam_from_world"].matrix()
-            found[k] = True
-            inliers[k] = np.asarray(result["inlier_mask"])
-    name = "COLMAP estimate_and_refine_absolute_pose, a loop"
-    row = _row(name, T_est, found, inliers, truth, T, sum(times))
-    row["latency_ms"] = 1e3 * float(np.median(times))
-    return row
+
+    def solve(X_k, uv_k):
+        result = pycolmap.estimate_and_refine_absolute_pose(uv_k + 0.5, X_k, camera, options)
+        if result is None:
+            return None
+        return result["cam_from_world"].matrix(), np.asarray(result["inlier_mask"])
+
+    return _loop("COLMAP estimate_and_refine_absolute_pose, a loop", solve, T, X, uv, truth)
 
 
 def _ms(value) -> str:

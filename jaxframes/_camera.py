@@ -221,6 +221,14 @@ def _in_front(p: jax.Array) -> jax.Array:
     return p[..., 2] > eps(p.dtype) ** 0.5 * jnp.sqrt(dot(p, p))
 
 
+def _normalized_from_pixels(K: jax.Array, pixels: jax.Array) -> jax.Array:
+    """(..., 2) normalised (still distorted) coordinates `K^-1 (u, v, 1)` of pixels; the
+    inverse of `_pixels_from_normalized`."""
+    y = (pixels[..., 1] - K[..., 1, 2]) / K[..., 1, 1]
+    x = (pixels[..., 0] - K[..., 0, 2] - K[..., 0, 1] * y) / K[..., 0, 0]
+    return jnp.stack([x, y], axis=-1)
+
+
 def _pixels_from_normalized(K: jax.Array, xy: jax.Array) -> jax.Array:
     x, y = xy[..., 0], xy[..., 1]
     u = K[..., 0, 0] * x + K[..., 0, 1] * y + K[..., 0, 2]
@@ -288,10 +296,7 @@ def unproject(
     _intrinsics_arg(K)
     check_trailing_shape(pixels, "pixels", (2,))
     K, pixels, depth = align_batch((K, 2, "K"), (pixels, 1, "pixels"), (depth, 0, "depth"))
-    u, v = pixels[..., 0], pixels[..., 1]
-    y = (v - K[..., 1, 2]) / K[..., 1, 1]
-    x = (u - K[..., 0, 2] - K[..., 0, 1] * y) / K[..., 0, 0]
-    xy = jnp.stack([x, y], axis=-1)
+    xy = _normalized_from_pixels(K, pixels)
     if distortion is not None:
         xy = undistort(xy, distortion)
     ones = jnp.ones_like(xy[..., :1])

@@ -61,9 +61,12 @@ def _frame_arg(T: ArrayLike, name: str = "T") -> jax.Array:
 
 
 def _assemble(M: jax.Array, t: jax.Array) -> jax.Array:
-    """`[[M, t], [0, 0, 0, 1]]` from (..., 3, 3) and (..., 3) arrays of one batch shape."""
+    """`[[M, t], [0, ..., 0, 1]]` from (..., n, n) and (..., n) arrays of one batch shape (n = 3
+    for frames, 2 for planar ones)."""
+    n = M.shape[-1]
     top = jnp.concatenate([M, t[..., None]], axis=-1)
-    bottom = jnp.broadcast_to(jnp.asarray([0, 0, 0, 1], dtype=top.dtype), top.shape[:-2] + (1, 4))
+    row = jnp.asarray([0] * n + [1], dtype=top.dtype)
+    bottom = jnp.broadcast_to(row, top.shape[:-2] + (1, n + 1))
     return jnp.concatenate([top, bottom], axis=-2)
 
 

@@ -15,6 +15,7 @@ import jax
 import jax.numpy as jnp
 from jax.typing import ArrayLike
 
+from ._frames import _assemble
 from ._numerics import horner, small_angle_threshold
 from ._validation import align_batch, as_float_arrays, check_trailing_shape
 
@@ -144,20 +145,13 @@ def _coefficients(theta: jax.Array) -> tuple[jax.Array, jax.Array, jax.Array, ja
     return a, b, c, e
 
 
-def _frame(R: jax.Array, t: jax.Array) -> jax.Array:
-    """(..., 3, 3) `[[R, t], [0, 1]]`."""
-    top = jnp.concatenate([R, t[..., None]], axis=-1)
-    bottom = jnp.broadcast_to(jnp.asarray([0, 0, 1], top.dtype), top.shape[:-2] + (1, 3))
-    return jnp.concatenate([top, bottom], axis=-2)
-
-
 def se2_exp(xi: ArrayLike) -> jax.Array:
     """SE(2)'s exponential: (..., 3) tangents `(v_x, v_y, theta)` to (..., 3, 3) frames."""
     xi = _arg(xi, "xi", (3,))
     vx, vy, theta = xi[..., 0], xi[..., 1], xi[..., 2]
     a, b, _, _ = _coefficients(theta)
     t = jnp.stack([a * vx - b * vy, b * vx + a * vy], axis=-1)
-    return _frame(_rotation(jnp.cos(theta), jnp.sin(theta)), t)
+    return _assemble(_rotation(jnp.cos(theta), jnp.sin(theta)), t)
 
 
 def se2_log(T: ArrayLike) -> jax.Array:
@@ -185,7 +179,7 @@ def _jacobian(xi: jax.Array, side: float, inverse: bool) -> jax.Array:
         det = a * a + b * b  # (sin(t/2) / (t/2))^2 >= 4 / pi^2 for |t| <= pi
         A = [[A[1][1] / det, -A[0][1] / det], [-A[1][0] / det, A[0][0] / det]]
         c = [-(A[0][0] * c[0] + A[0][1] * c[1]), -(A[1][0] * c[0] + A[1][1] * c[1])]
-    return _frame(jnp.stack([jnp.stack(row, axis=-1) for row in A], axis=-2), jnp.stack(c, -1))
+    return _assemble(jnp.stack([jnp.stack(row, axis=-1) for row in A], axis=-2), jnp.stack(c, -1))
 
 
 def se2_right_jacobian(xi: ArrayLike) -> jax.Array:
@@ -229,14 +223,14 @@ def se2_adjoint(T: ArrayLike) -> jax.Array:
     """(..., 3, 3) `Ad(T) = [[R, (t_y, -t_x)^T], [0, 1]]`: `Ad(T) xi = vee(T hat(xi) T^-1)`."""
     T = _arg(T, "T", (3, 3))
     t = jnp.stack([T[..., 1, 2], -T[..., 0, 2]], axis=-1)
-    return _frame(T[..., :2, :2], t)
+    return _assemble(T[..., :2, :2], t)
 
 
 def se2_invert(T: ArrayLike) -> jax.Array:
     """(..., 3, 3) inverses of rigid frames, `[[R^T, -R^T t], [0, 1]]`."""
     T = _arg(T, "T", (3, 3))
     R_t = jnp.swapaxes(T[..., :2, :2], -1, -2)
-    return _frame(R_t, -jnp.einsum("...ij,...j->...i", R_t, T[..., :2, 2]))
+    return _assemble(R_t, -jnp.einsum("...ij,...j->...i", R_t, T[..., :2, 2]))
 
 
 def se2_retract(T: ArrayLike, delta: ArrayLike) -> jax.Array:

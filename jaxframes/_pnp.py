@@ -18,7 +18,7 @@ import jax
 import jax.numpy as jnp
 from jax.typing import ArrayLike
 
-from ._camera import _distortion_arg, _undistort
+from ._camera import _distortion_arg, _normalized_from_pixels, _undistort
 from ._frames import _assemble
 from ._matrix import cross, det3, dot, transpose
 from ._numerics import eps
@@ -75,11 +75,10 @@ def _pnp_one(K, P, uv, mask, distortion):
     uv = jnp.where(w[:, None] > 0, uv, 0.0)
     count = jnp.sum(w)
     # Normalised image coordinates.
-    y = (uv[:, 1] - K[1, 2]) / K[1, 1]
-    x = (uv[:, 0] - K[0, 2] - K[0, 1] * y) / K[0, 0]
+    xy = _normalized_from_pixels(K, uv)
     if distortion is not None:
-        xy = _undistort(jnp.stack([x, y], -1), distortion[None, :], 20)
-        x, y = xy[:, 0], xy[:, 1]
+        xy = _undistort(xy, distortion[None, :], 20)
+    x, y = xy[:, 0], xy[:, 1]
     # World points centred and scaled (Hartley's normalisation), principal axes by PCA.
     centroid = jnp.sum(w[:, None] * P, 0) / jnp.maximum(count, 1)
     D = (P - centroid[None, :]) * w[:, None]

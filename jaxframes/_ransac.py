@@ -21,7 +21,7 @@ import jax
 import jax.numpy as jnp
 from jax.typing import ArrayLike
 
-from ._camera import _project, _undistort
+from ._camera import _normalized_from_pixels, _project, _undistort
 from ._p3p import _p3p
 from ._pnp import _correspondences, _flatten
 from ._pose import Status, _collinear, _ok, _problem, refine
@@ -74,9 +74,7 @@ class _Options:
 
 def _bearings(K: jax.Array, uv: jax.Array, dist: jax.Array | None) -> jax.Array:
     """(N, 3) camera-frame rays `(x, y, 1)` of one problem's (N, 2) pixels."""
-    y = (uv[..., 1] - K[1, 2]) / K[1, 1]
-    x = (uv[..., 0] - K[0, 2] - K[0, 1] * y) / K[0, 0]
-    xy = jnp.stack([x, y], axis=-1)
+    xy = _normalized_from_pixels(K, uv)
     if dist is not None:
         xy = _undistort(xy, dist, 20)
     return jnp.concatenate([xy, jnp.ones_like(xy[..., :1])], axis=-1)
