@@ -14,6 +14,7 @@ from . import pose as pose
 from . import quaternion as quaternion
 from . import se2 as se2
 from . import se3 as se3
+from . import sim3 as sim3
 from . import so2 as so2
 from . import so3 as so3
 from . import trajectory as trajectory
@@ -65,6 +66,7 @@ __all__ = [
     "rotation",
     "se2",
     "se3",
+    "sim3",
     "so2",
     "so3",
     "to_homogeneous",

@@ -26,6 +26,7 @@ _NAMESPACES = {
     "se3": jf.se3,
     "so2": jf.so2,
     "se2": jf.se2,
+    "sim3": jf.sim3,
     "quaternion": jf.quaternion,
     "camera": jf.camera,
     "optim": jf.optim,
@@ -58,6 +59,8 @@ _K = np.array([[500.0, 0.0, 320.0], [0.0, 480.0, 240.0], [0.0, 0.0, 1.0]])
 _R2d = np.array([[np.cos(0.7), -np.sin(0.7)], [np.sin(0.7), np.cos(0.7)]])
 _T2d = np.array([[np.cos(0.7), -np.sin(0.7), 0.5], [np.sin(0.7), np.cos(0.7), -1.0], [0, 0, 1.0]])
 _p = np.array([0.3, -0.2, 4.0])
+_xi7 = np.array([0.5, -1.0, 2.0, 0.3, -0.2, 0.5, 0.4])
+_S = np.asarray(jf.sim3.exp(_xi7))
 _dist = np.array([0.1, -0.05, 0.001, 0.002, 0.01])
 
 # Arguments (positional, keyword) of each wrapped function; float64 NumPy arrays, options as
@@ -121,6 +124,20 @@ ARGS: dict[str, tuple[tuple, dict]] = {
     "se3.right_jacobian": ((np.array([0.5, -1.0, 2.0, 0.3, -0.2, 0.5]),), {}),
     "se3.right_jacobian_inverse": ((np.array([0.5, -1.0, 2.0, 0.3, -0.2, 0.5]),), {}),
     "se3.vee": ((np.asarray(jf.se3.hat(np.arange(6.0))),), {}),
+    "sim3.adjoint": ((_S,), {}),
+    "sim3.exp": ((_xi7,), {}),
+    "sim3.from_scale_rotation_translation": ((np.array(2.0), _R, _p), {}),
+    "sim3.hat": ((_xi7,), {}),
+    "sim3.interpolate": ((_S, np.eye(4), np.array(0.3)), {}),
+    "sim3.invert": ((_S,), {}),
+    "sim3.left_jacobian": ((_xi7,), {}),
+    "sim3.local": ((_S, _T), {}),
+    "sim3.log": ((_S,), {}),
+    "sim3.retract": ((_S, _xi7), {}),
+    "sim3.right_jacobian": ((_xi7,), {}),
+    "sim3.rotation": ((_S,), {}),
+    "sim3.scale": ((_S,), {}),
+    "sim3.vee": ((np.asarray(jf.sim3.hat(_xi7)),), {}),
     "so2.exp": ((np.array([0.7]),), {}),
     "so2.from_angle": ((np.array(0.7),), {}),
     "so2.hat": ((np.array([0.7]),), {}),

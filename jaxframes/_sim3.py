@@ -1,0 +1,346 @@
+"""The similarity group Sim(3) on homogeneous (..., 4, 4) matrices `[[s R, t], [0, 1]]`.
+
+A similarity maps `p` to `s R p + t` (scale `s > 0`); composition, application and
+`jaxframes.invert` are those of the matrices. Tangent vectors are `xi = (v, omega, sigma)`,
+(..., 7), with `sigma = log s`, translation first as for SE(3). `hat(xi) = [[hat(omega) +
+sigma I, v], [0, 0]]` and `exp(xi)` is its matrix exponential (Sophus' chart): `[[e^sigma
+so3.exp(omega), W v], [0, 1]]` with
+
+    W = integral_0^1 e^(tau sigma) so3.exp(tau omega) dtau = A I + B hat(omega) + C hat(omega)^2,
+
+    A = (e^sigma - 1) / sigma,
+    B = (e^sigma (sigma a - cos theta) + 1) / (sigma^2 + theta^2),
+    C = (A - e^sigma (a - sigma b)) / (sigma^2 + theta^2),
+
+`theta = |omega|`, `a = sin(theta) / theta`, `b = (1 - cos theta) / theta^2` (from
+`integral_0^1 e^(tau z) dtau = (e^z - 1) / z` at `z = sigma + i theta`). The closed forms lose
+about `eps / |z|^2`, so for `|z| < 1` the coefficients come from their power series in `sigma`
+and `theta^2`, and `A` from its own series for `|sigma| < 1`; values and gradients are then
+exact across both limits and their coupling. Perturbations are on the right: `retract(S, d) =
+S @ exp(d)`.
+"""
+
+from __future__ import annotations
+
+import math
+
+import jax
+import jax.numpy as jnp
+from jax.typing import ArrayLike
+
+from . import _checking, _so3
+from ._frames import _assemble, _frame_arg, compose
+from ._matrix import eye_like, matmul
+from ._numerics import horner
+from ._validation import align_batch, as_float_arrays, check_trailing_shape
+
+__all__ = [
+    "hat",
+    "vee",
+    "exp",
+    "log",
+    "adjoint",
+    "left_jacobian",
+    "right_jacobian",
+    "retract",
+    "local",
+    "interpolate",
+    "invert",
+    "from_scale_rotation_translation",
+    "scale",
+    "rotation",
+]
+
+
+def _terms(dtype) -> int:
+    """Series terms for `|z| < 1`: the n-th is below `1 / (n + 1)!` times a factor of order
+    `n^2`, so 20 reach float64's precision and 12 float32's."""
+    return 20 if jnp.finfo(dtype).bits > 32 else 12
+
+
+def _tangent_arg(xi: ArrayLike, name: str = "xi") -> jax.Array:
+    (xi,) = as_float_arrays(**{name: xi})
+    check_trailing_shape(xi, name, (7,))
+    return xi
+
+
+def _scale_coefficient(sigma: jax.Array) -> jax.Array:
+    """`A = (e^sigma - 1) / sigma = sum_n sigma^n / (n + 1)!`, the series for `|sigma| < 1`."""
+    small = jnp.abs(sigma) < 1
+    safe = jnp.where(small, 1.0, sigma)  # double where: the closed form never sees 0
+    series = horner(
+        jnp.where(small, sigma, 0.0),
+        tuple(1 / math.factorial(n + 1) for n in range(_terms(sigma.dtype))),
+    )
+    return jnp.where(small, series, jnp.expm1(safe) / safe)
+
+
+def _coefficients(omega: jax.Array, sigma: jax.Array) -> tuple[jax.Array, ...]:
+    """`(A, B, C)` of `W = A I + B hat(omega) + C hat(omega)^2`, each (..., 1)."""
+    sigma = sigma[..., None]
+    theta_sq = _so3._squared_angle(omega)
+    A = _scale_coefficient(sigma)
+    # The series: with z^n = p_n + i theta q_n and r_n = (sigma^n - p_n) / theta^2,
+    # B = sum_n q_n / (n + 1)! and C = sum_n r_n / (n + 1)!; z^(n+1) = z z^n gives the
+    # recurrence below (all polynomials in sigma and theta^2).
+    small = sigma * sigma + theta_sq < 1
+    s, t_sq = jnp.where(small, sigma, 0.0), jnp.where(small, theta_sq, 0.0)
+    p, q, r = jnp.ones_like(s), jnp.zeros_like(s), jnp.zeros_like(s)
+    B_series, C_series = jnp.zeros_like(s), jnp.zeros_like(s)
+    for n in range(1, _terms(sigma.dtype)):
+        p, q, r = s * p - t_sq * q, p + s * q, s * r + q
+        B_series = B_series + q / math.factorial(n + 1)
+        C_series = C_series + r / math.factorial(n + 1)
+    # The closed forms, never evaluated at |z| < 1 (double where).
+    s = jnp.where(small, 1.0, sigma)
+    a, b = _so3._coefficients(omega, "ab")
+    z_sq = s * s + theta_sq
+    e = jnp.exp(s)
+    B_closed = (e * (s * a - 1 + theta_sq * b) + 1) / z_sq
+    C_closed = (jnp.where(small, 1.0, A) - e * (a - s * b)) / z_sq
+    return A, jnp.where(small, B_series, B_closed), jnp.where(small, C_series, C_closed)
+
+
+def hat(xi: ArrayLike) -> jax.Array:
+    """The 4x4 Lie-algebra matrices `[[hat(omega) + sigma I, v], [0, 0]]`.
+
+    Args:
+      xi: (..., 7) tangents `(v, omega, sigma)`, `sigma = log s`.
+
+    Returns:
+      (..., 4, 4) matrices with zero last row.
+    """
+    xi = _tangent_arg(xi)
+    skew = _so3.hat(xi[..., 3:6])
+    block = skew + xi[..., 6, None, None] * eye_like(skew)
+    top = jnp.concatenate([block, xi[..., :3, None]], axis=-1)
+    return jnp.concatenate([top, jnp.zeros_like(top[..., :1, :])], axis=-2)
+
+
+def vee(Xi: ArrayLike) -> jax.Array:
+    """Inverse of `hat`: `(v, omega, sigma)` of 4x4 Lie-algebra matrices.
+
+    `omega` is read from the skew-symmetric part of the 3x3 block and `sigma` is a third of its
+    trace, so a block that is not exactly `hat(omega) + sigma I` gives its nearest tangent.
+
+    Args:
+      Xi: (..., 4, 4) matrices `[[hat(omega) + sigma I, v], [0, 0]]`.
+
+    Returns:
+      (..., 7) tangents.
+    """
+    (Xi,) = as_float_arrays(Xi=Xi)
+    check_trailing_shape(Xi, "Xi", (4, 4))
+    block = Xi[..., :3, :3]
+    omega = _so3.vee(0.5 * (block - jnp.swapaxes(block, -1, -2)))
+    sigma = jnp.trace(block, axis1=-2, axis2=-1) / 3
+    return jnp.concatenate([Xi[..., :3, 3], omega, sigma[..., None]], axis=-1)
+
+
+def exp(xi: ArrayLike) -> jax.Array:
+    """Similarities of tangents: the matrix exponential `[[e^sigma so3.exp(omega), W v], [0, 1]]`.
+
+    Args:
+      xi: (..., 7) tangents `(v, omega, sigma)`, `sigma = log s`.
+
+    Returns:
+      (..., 4, 4) similarities `[[s R, t], [0, 1]]`.
+    """
+    xi = _tangent_arg(xi)
+    v, omega, sigma = xi[..., :3], xi[..., 3:6], xi[..., 6]
+    A, B, C = _coefficients(omega, sigma)
+    # W = A I + B hat(omega) + C hat(omega)^2 = (A - theta^2 C) I + B hat(omega) + C omega omega^T.
+    t = _so3._combine_apply(omega, A - _so3._squared_angle(omega) * C, B, C, v)
+    return _assemble(jnp.exp(sigma)[..., None, None] * _so3.exp(omega), t)
+
+
+def _scale_and_rotation(S: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """`(s, R)` of `[[s R, t], [0, 1]]`: `s` from the Frobenius norm of `s R`."""
+    M = S[..., :3, :3]
+    s = jnp.sqrt(jnp.sum(M * M, axis=(-2, -1)) / 3)
+    return s, M / s[..., None, None]
+
+
+def log(S: ArrayLike) -> jax.Array:
+    """Tangents of similarities, the inverse of `exp` for rotation angles in [0, pi].
+
+    `omega = so3.log(R)`, `sigma = log s`, `v = W^-1 t` in closed form: on the eigenvectors of
+    `hat(omega)`, `W` is `A` and `(e^z - 1) / z`, `z = sigma +- i theta`, so `W^-1 = (1/A) I -
+    (B / m) hat(omega) + ((B^2 - P C) / (A m)) hat(omega)^2` with `P = A - theta^2 C` and
+    `m = P^2 + theta^2 B^2`.
+
+    Args:
+      S: (..., 4, 4) similarities `[[s R, t], [0, 1]]`, `s > 0`.
+
+    Returns:
+      (..., 7) tangents `(v, omega, sigma)`, `|omega|` in [0, pi].
+    """
+    S = _frame_arg(S, "S")
+    s, R = _scale_and_rotation(S)
+    _checking.rotation_matrix(R, "sim3.log")
+    omega, sigma = _so3.log(R), jnp.log(s)
+    A, B, C = _coefficients(omega, sigma)
+    theta_sq = _so3._squared_angle(omega)
+    P = A - theta_sq * C
+    m = P * P + theta_sq * B * B
+    z = (B * B - P * C) / (A * m)
+    v = _so3._combine_apply(omega, 1 / A - theta_sq * z, -B / m, z, S[..., :3, 3])
+    return jnp.concatenate([v, omega, sigma[..., None]], axis=-1)
+
+
+def adjoint(S: ArrayLike) -> jax.Array:
+    """The adjoint matrices `[[s R, hat(t) R, -t], [0, R, 0], [0, 0, 1]]`, so that
+    `Ad(S) xi = vee(S hat(xi) S^-1)`.
+
+    Args:
+      S: (..., 4, 4) similarities.
+
+    Returns:
+      (..., 7, 7) matrices acting on `(v, omega, sigma)` tangents.
+    """
+    S = _frame_arg(S, "S")
+    sR, t = S[..., :3, :3], S[..., :3, 3]
+    _, R = _scale_and_rotation(S)
+    last = jnp.zeros_like(S[..., :1, :]).at[..., 3].set(1)  # (0, 0, 0, 1) as a row
+    rows = [
+        jnp.concatenate([sR, matmul(_so3.hat(t), R), -t[..., None]], axis=-1),
+        jnp.concatenate([jnp.zeros_like(R), R, jnp.zeros_like(t)[..., None]], axis=-1),
+        jnp.concatenate([jnp.zeros_like(last[..., :3]), last], axis=-1),
+    ]
+    return jnp.concatenate(rows, axis=-2)
+
+
+def _jacobian(xi: jax.Array, left: bool) -> jax.Array:
+    """Column j is `vee(d_j exp(xi) exp(xi)^-1)` (left) or `vee(exp(xi)^-1 d_j exp(xi))`
+    (right): the derivative of the exact `exp` in each tangent direction."""
+    S_inv = exp(-xi)
+
+    def column(direction: jax.Array) -> jax.Array:
+        dS = jax.jvp(exp, (xi,), (jnp.broadcast_to(direction, xi.shape),))[1]
+        return vee(matmul(dS, S_inv) if left else matmul(S_inv, dS))
+
+    return jax.vmap(column, out_axes=-1)(jnp.eye(7, dtype=xi.dtype))
+
+
+def left_jacobian(xi: ArrayLike) -> jax.Array:
+    """Left Jacobian: `exp(xi + d) ~= exp(Jl(xi) d) @ exp(xi)`.
+
+    Args:
+      xi: (..., 7) tangents `(v, omega, sigma)`.
+
+    Returns:
+      (..., 7, 7) matrices.
+    """
+    return _jacobian(_tangent_arg(xi), left=True)
+
+
+def right_jacobian(xi: ArrayLike) -> jax.Array:
+    """Right Jacobian `Jr(xi) = Jl(-xi)`: `exp(xi + d) ~= exp(xi) @ exp(Jr(xi) d)`.
+
+    Args:
+      xi: (..., 7) tangents `(v, omega, sigma)`.
+
+    Returns:
+      (..., 7, 7) matrices.
+    """
+    return _jacobian(_tangent_arg(xi), left=False)
+
+
+def invert(S: ArrayLike) -> jax.Array:
+    """Inverse similarities in closed form: `[[R^T / s, -R^T t / s], [0, 1]]`.
+
+    Args:
+      S: (..., 4, 4) similarities.
+
+    Returns:
+      (..., 4, 4) similarities.
+    """
+    S = _frame_arg(S, "S")
+    s, R = _scale_and_rotation(S)
+    M_inv = jnp.swapaxes(R, -1, -2) / s[..., None, None]
+    return _assemble(M_inv, -jnp.einsum("...ij,...j->...i", M_inv, S[..., :3, 3]))
+
+
+def retract(S: ArrayLike, delta: ArrayLike) -> jax.Array:
+    """Right perturbation `S @ exp(delta)`.
+
+    Args:
+      S: (..., 4, 4) similarities.
+      delta: (..., 7) tangents; leading axes broadcast against `S`.
+
+    Returns:
+      (..., 4, 4) similarities.
+    """
+    S, delta = as_float_arrays(S=S, delta=delta)
+    check_trailing_shape(S, "S", (4, 4))
+    check_trailing_shape(delta, "delta", (7,))
+    S, delta = align_batch((S, 2, "S"), (delta, 1, "delta"))
+    return compose(S, exp(delta))
+
+
+def local(S_0: ArrayLike, S_1: ArrayLike) -> jax.Array:
+    """The tangent from `S_0` to `S_1`: `log(inv(S_0) @ S_1)`, so `retract(S_0, local(S_0,
+    S_1))` is `S_1`.
+
+    Args:
+      S_0: (..., 4, 4) similarities.
+      S_1: (..., 4, 4) similarities; leading axes broadcast against `S_0`.
+
+    Returns:
+      (..., 7) tangents in the frame of `S_0`.
+    """
+    S_0, S_1 = as_float_arrays(S_0=S_0, S_1=S_1)
+    check_trailing_shape(S_0, "S_0", (4, 4))
+    check_trailing_shape(S_1, "S_1", (4, 4))
+    S_0, S_1 = align_batch((S_0, 2, "S_0"), (S_1, 2, "S_1"))
+    return log(compose(invert(S_0), S_1))
+
+
+def interpolate(S_0: ArrayLike, S_1: ArrayLike, u: ArrayLike) -> jax.Array:
+    """Geodesic interpolation `S_0 @ exp(u * local(S_0, S_1))`: rotation, translation and log
+    scale move together.
+
+    Args:
+      S_0: (..., 4, 4) similarities at `u = 0`.
+      S_1: (..., 4, 4) similarities at `u = 1`.
+      u: (...) interpolation parameters in [0, 1] (others extrapolate). Leading axes of all
+        three broadcast.
+
+    Returns:
+      (..., 4, 4) similarities.
+    """
+    S_0, S_1, u = as_float_arrays(S_0=S_0, S_1=S_1, u=u)
+    check_trailing_shape(S_0, "S_0", (4, 4))
+    check_trailing_shape(S_1, "S_1", (4, 4))
+    S_0, S_1, u = align_batch((S_0, 2, "S_0"), (S_1, 2, "S_1"), (u, 0, "u"))
+    return retract(S_0, u[..., None] * local(S_0, S_1))
+
+
+def from_scale_rotation_translation(s: ArrayLike, R: ArrayLike, t: ArrayLike) -> jax.Array:
+    """Similarities `[[s R, t], [0, 1]]`, mapping `p` to `s R p + t`.
+
+    Args:
+      s: (...) positive scales.
+      R: (..., 3, 3) rotation matrices.
+      t: (..., 3) translations. Leading axes of all three broadcast.
+
+    Returns:
+      (..., 4, 4) similarities.
+    """
+    s, R, t = as_float_arrays(s=s, R=R, t=t)
+    check_trailing_shape(R, "R", (3, 3))
+    check_trailing_shape(t, "t", (3,))
+    s, R, t = align_batch((s, 0, "s"), (R, 2, "R"), (t, 1, "t"))
+    return _assemble(s[..., None, None] * R, t)
+
+
+def scale(S: ArrayLike) -> jax.Array:
+    """The (...) scales `s` of similarities `[[s R, t], [0, 1]]` (the Frobenius norm of `s R`
+    over `sqrt(3)`)."""
+    return _scale_and_rotation(_frame_arg(S, "S"))[0]
+
+
+def rotation(S: ArrayLike) -> jax.Array:
+    """The (..., 3, 3) rotations `R` of similarities `[[s R, t], [0, 1]]` (the translation is
+    `jaxframes.translation(S)`)."""
+    return _scale_and_rotation(_frame_arg(S, "S"))[1]
