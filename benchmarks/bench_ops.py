@@ -8,9 +8,13 @@ Every number is measured in this one process, so ratios are meaningful on a nois
 * jaxframes: the library function under `jax.jit`.
 * naive: the jnp code a user would write (`@`, `einsum`, `jnp.linalg.inv`, homogeneous copies).
 * numpy / scipy: the NumPy (or SciPy Rotation) equivalent.
-* jaxlie: its Lie-group classes, where it has the operation, on its own objects (`SO3`, `SE3`)
-  built before timing; for `log`, also from the matrix ("jaxlie (matrix input)":
+* jaxlie: its Lie-group classes, where it has the operation, on its own objects (`SO3`, `SE3`,
+  `SE2`) built before timing; for `log`, also from the matrix ("jaxlie (matrix input)":
   `SE3.from_matrix(T).log()`).
+* gtsam: GTSAM's Python objects in a Python loop, the way its users call one operation on many
+  elements (`Pose2.Expmap` per tangent, `Pose2.Logmap` per `Pose2`, `Similarity3.Expmap` /
+  `Logmap`, whose chart differs from Sim(3)'s here: the same kind of operation, not the same
+  numbers); objects built before timing, and only at N <= 1e4 (a loop is linear in N).
 
 Timings are medians of repeated runs after a warm-up, with `block_until_ready`; compile time
 is measured separately (lower + compile). Results go to `benchmarks/results/ops.json` and a
@@ -47,6 +51,11 @@ except ImportError:  # jaxlie is in the `bench` extra
     jaxlie = None
 
 try:
+    import gtsam
+except ImportError:  # gtsam is in the `bench` extra
+    gtsam = None
+
+try:
     from scipy.spatial.transform import Rotation
 except ImportError:
     Rotation = None
@@ -60,9 +69,11 @@ class Case:
     make_inputs: Callable[[np.random.Generator, int, np.dtype], tuple]
     implementations: dict[str, Callable]
     # Which implementations take jax arrays (jitted) and which NumPy arrays (called directly).
-    numpy_impls: tuple[str, ...] = ("numpy",)
+    numpy_impls: tuple[str, ...] = ("numpy", "gtsam")
     # Inputs converted to jaxlie objects before timing, keyed by implementation.
     jaxlie_inputs: Callable | None = None
+    # Inputs converted to GTSAM's objects (a list per argument) before timing.
+    gtsam_inputs: Callable | None = None
 
 
 def _rotvecs(rng, n, dtype):
@@ -72,6 +83,34 @@ def _rotvecs(rng, n, dtype):
 def _rigid(rng, n, dtype):
     xi = np.concatenate([rng.normal(size=(n, 3)), 0.7 * rng.normal(size=(n, 3))], axis=-1)
     return np.asarray(jax.jit(jf.se3.exp)(jnp.asarray(xi, dtype=dtype)))
+
+
+def _planar(rng, n, dtype):
+    """n SE(2) frames from tangents with angles in (-pi, pi)."""
+    xi = rng.normal(size=(n, 3)) * np.array([1.0, 1.0, 0.0]) + np.array([0, 0, 1.0]) * (
+        rng.uniform(-np.pi, np.pi, size=(n, 1))
+    )
+    return np.asarray(jax.jit(jf.se2.exp)(xi.astype(dtype)))
+
+
+def _sim3_tangents(rng, n, dtype):
+    return np.column_stack([rng.normal(size=(n, 6)), rng.uniform(-1, 1, (n, 1))]).astype(dtype)
+
+
+def _planar_xy_theta(T):
+    T = np.asarray(T, np.float64)
+    return T[0, 2], T[1, 2], np.arctan2(T[1, 0], T[0, 0])
+
+
+def _to_gtsam_sim3(S):
+    """GTSAM's `[[R, t / s], [0, 1 / s]]` of `[[s R, t], [0, 1]]` (CONVENTIONS.md, Sim(3))."""
+    S = np.asarray(S, np.float64)
+    return S / np.cbrt(np.linalg.det(S[:3, :3]))
+
+
+def _gtsam_loop(fn):
+    """Applies `fn` to each prepared GTSAM object (or tangent) in a Python loop."""
+    return lambda items: [fn(x) for x in items]
 
 
 def _general(rng, n, dtype):
@@ -114,6 +153,7 @@ def _jaxlie_parameters(group, matrices):
 
 def _cases(include_jaxlie: bool) -> list[Case]:
     L = jaxlie if include_jaxlie else None
+    G = gtsam
     cases = [
         Case(
             "apply (1 frame, N points)",
@@ -210,6 +250,48 @@ def _cases(include_jaxlie: bool) -> list[Case]:
             jaxlie_inputs=(lambda T: (L.SE3(_jaxlie_parameters(L.SE3, T)),)) if L else None,
         ),
         Case(
+            "se2.exp",
+            lambda rng, n, dt: (np.asarray(jax.jit(jf.se2.log)(_planar(rng, n, dt))),),
+            {
+                "jaxframes": jf.se2.exp,
+                "jaxlie": (lambda xi: L.SE2.exp(xi).as_matrix()) if L else None,
+                "gtsam": _gtsam_loop(lambda x: G.Pose2.Expmap(x).matrix()) if G else None,
+            },
+            gtsam_inputs=(lambda xi: ([np.asarray(x, np.float64) for x in xi],)),
+        ),
+        Case(
+            "se2.log",
+            lambda rng, n, dt: (_planar(rng, n, dt),),
+            {
+                "jaxframes": jf.se2.log,
+                "jaxlie": (lambda T: T.log()) if L else None,
+                "jaxlie (matrix input)": (lambda T: L.SE2.from_matrix(T).log()) if L else None,
+                "gtsam": _gtsam_loop(G.Pose2.Logmap) if G else None,
+            },
+            jaxlie_inputs=(lambda T: (L.SE2.from_matrix(T),)) if L else None,
+            gtsam_inputs=(lambda T: ([G.Pose2(*_planar_xy_theta(x)) for x in T],)) if G else None,
+        ),
+        Case(
+            "sim3.exp",
+            lambda rng, n, dt: (_sim3_tangents(rng, n, dt),),
+            {
+                "jaxframes": jf.sim3.exp,
+                "gtsam": _gtsam_loop(lambda x: G.Similarity3.Expmap(x).matrix()) if G else None,
+            },
+            gtsam_inputs=(lambda xi: ([np.asarray(x, np.float64) for x in xi],)),
+        ),
+        Case(
+            "sim3.log",
+            lambda rng, n, dt: (np.asarray(jax.jit(jf.sim3.exp)(_sim3_tangents(rng, n, dt))),),
+            {
+                "jaxframes": jf.sim3.log,
+                "gtsam": _gtsam_loop(G.Similarity3.Logmap) if G else None,
+            },
+            gtsam_inputs=(lambda S: ([G.Similarity3(_to_gtsam_sim3(x)) for x in S],))
+            if G
+            else None,
+        ),
+        Case(
             "quaternion -> matrix",
             lambda rng, n, dt: (
                 np.asarray(jf.quaternion.normalize(rng.normal(size=(n, 4)).astype(dt))),
@@ -269,7 +351,14 @@ def run(sizes, dtypes, repeats, include_jaxlie=True, only=None):
                         # NumPy on 1e7 4x4 inverses takes minutes; skip where it would dominate.
                         if n > 10**6 and case.name.startswith("invert"):
                             continue
-                        row[impl + "_s"] = median_seconds(fn, inputs, max(1, repeats // 2))
+                        host_inputs = inputs
+                        if impl == "gtsam":
+                            if n > 10**4:
+                                continue
+                            host_inputs = (
+                                case.gtsam_inputs(*inputs) if case.gtsam_inputs else inputs
+                            )
+                        row[impl + "_s"] = median_seconds(fn, host_inputs, max(1, repeats // 2))
                         continue
                     args = jax_inputs
                     if impl == "jaxlie":
@@ -295,15 +384,15 @@ def _format_row(row) -> str:
         f"| {row['op']:<27} | {row['dtype']:<7} | {row['n']:>8.0e} | {per('floor_s')} | "
         f"{per('jaxframes_s')} | {row['jaxframes_s'] / row['floor_s']:6.2f} | "
         f"{ratio('naive_s')} | {ratio('numpy_s')} | {ratio('jaxlie_s')} | "
-        f"{ratio('jaxlie (matrix input)_s')} | "
+        f"{ratio('jaxlie (matrix input)_s')} | {ratio('gtsam_s')} | "
         f"{row.get('jaxframes_compile_s', float('nan')):6.3f} |"
     )
 
 
 TABLE_HEADER = (
     "| operation                   | dtype   |        N | floor ns | jf ns/el | jf/floor |"
-    "   naive |   numpy |  jaxlie | jaxlie (matrix input) | compile s |\n"
-    "| --- | --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |"
+    "   naive |   numpy |  jaxlie | jaxlie (matrix input) | gtsam loop | compile s |\n"
+    "| --- | --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |"
 )
 
 
