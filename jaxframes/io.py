@@ -1,6 +1,6 @@
 """Trajectory, reconstruction and pose-graph files: TUM, KITTI, EuRoC, COLMAP's text model,
-BAL's bundle-adjustment problems, and 3D pose graphs in g2o's and TORO's (GTSAM's `load3D`)
-formats.
+BAL's bundle-adjustment problems, and 3D and planar pose graphs in g2o's and TORO's (GTSAM's
+`load3D` and `load2D`) formats.
 
 Readers return NumPy arrays (files are host data; pass them to jaxframes functions as they
 are): float64 numbers and int64 ids and nanosecond timestamps. Readers and writers compute on
@@ -12,7 +12,8 @@ A malformed line raises `ValueError` naming the file and the line number; only c
 Frames follow jaxframes' naming: `T_world_body` maps body (camera, IMU) coordinates to the
 world frame; COLMAP stores world-to-camera poses (`T_cam_world`, see
 `convert.from_colmap_qvec_tvec`). A `PoseGraph` holds vertex poses `T_world_vertex`, edge
-measurements `T_i_j` and information matrices in jaxframes' tangent order `(v, omega)`.
+measurements `T_i_j` and information matrices in jaxframes' tangent order `(v, omega)`, or
+`(v_x, v_y, theta)` for a planar graph.
 """
 
 from __future__ import annotations
@@ -41,6 +42,7 @@ __all__ = [
     "read_euroc",
     "read_g2o",
     "read_kitti",
+    "read_toro2d",
     "read_toro3d",
     "read_tum",
     "write_bal",
@@ -50,6 +52,7 @@ __all__ = [
     "write_euroc",
     "write_g2o",
     "write_kitti",
+    "write_toro2d",
     "write_toro3d",
     "write_tum",
 ]
@@ -758,23 +761,23 @@ def write_bal(path: str | os.PathLike, problem: BALProblem) -> None:
         f.write("\n".join(lines) + "\n")
 
 
-# --- Pose graphs: g2o (`VERTEX_SE3:QUAT`, `EDGE_SE3:QUAT`) and TORO / GTSAM 3D (`VERTEX3`,
-# `EDGE3`) ----------------------------------------------------------------------------------
+# --- Pose graphs: g2o (`VERTEX_SE3:QUAT`, `EDGE_SE3:QUAT`, `VERTEX_SE2`, `EDGE_SE2`) and TORO /
+# GTSAM (`VERTEX3`, `EDGE3`, `VERTEX2`, `EDGE2`) ---------------------------------------------
 
 # (v, omega) <-> (omega, v): the permutation of a 6-vector that swaps its two halves (its own
 # inverse). An information matrix M in one order is M[P][:, P] in the other: P M P^T, every
 # block moved, the off-diagonal ones included.
 _SWAP_HALVES = np.array([3, 4, 5, 0, 1, 2])
-_UPPER = np.triu_indices(6)  # row-major upper triangle: (0,0) (0,1) ... (0,5) (1,1) ... (5,5)
 
 
 @dataclasses.dataclass(frozen=True)
 class _RotationText:
     """The rotation numbers a pose graph was read from, per vertex and per edge.
 
-    `kind` is `"quaternion_xyzw"` (g2o) or `"rpy"` (TORO). A writer of the same kind writes
-    these numbers again for each rotation that they still give bit for bit, so that a read ->
-    write -> read cycle is exact (a matrix does not determine the file's numbers).
+    `kind` is `"quaternion_xyzw"` (g2o 3D), `"rpy"` (TORO 3D) or `"angle"` (planar, g2o and
+    TORO alike). A writer of the same kind writes these numbers again for each rotation that
+    they still give bit for bit, so that a read -> write -> read cycle is exact (a matrix does
+    not determine the file's numbers).
     """
 
     kind: str
@@ -784,27 +787,32 @@ class _RotationText:
 
 @dataclasses.dataclass(frozen=True, eq=False)
 class PoseGraph:
-    """A 3D pose graph: vertices with poses, and edges with relative-pose measurements.
+    """A pose graph, 3D or planar: vertices with poses, and edges with relative-pose measurements.
 
-    The host-side container of `read_g2o` and `read_toro3d`: NumPy arrays, float64 numbers,
-    int64 ids and indices.
+    The host-side container of `read_g2o`, `read_toro3d` and `read_toro2d`: NumPy arrays,
+    float64 numbers, int64 ids and indices. A 3D graph has SE(3) frames and 6x6 information
+    matrices in `(v, omega)` order; a planar graph (`planar` is True) has SE(2) frames
+    `[[R(theta), t], [0, 1]]` and 3x3 information matrices in `(v_x, v_y, theta)` order. The
+    measurements decide which: (m, 3, 3) ones make a planar graph.
 
     Attributes:
       ids: (n,) int64 vertex ids, in the order of first appearance in the file: the order of
         the vertex lines, or, in a file without vertex lines, the order in which the edges
         name them (`id1` before `id2`, line by line).
-      poses: (n, 4, 4) float64 rigid frames `T_world_vertex` (vertex -> world): row `r` is
-        the pose of vertex `ids[r]`. `None` when the file has no vertex lines (GTSAM's
-        `sphere2500.txt` has only edges).
+      poses: (n, 4, 4) float64 rigid frames `T_world_vertex` (vertex -> world), or (n, 3, 3)
+        for a planar graph: row `r` is the pose of vertex `ids[r]`. `None` when the file has
+        no vertex lines (GTSAM's `sphere2500.txt` has only edges).
       edges: (m, 2) int64 row indices into `ids` and `poses` (not the file's ids): edge `k`
         goes from vertex `i = ids[edges[k, 0]]` to vertex `j = ids[edges[k, 1]]`.
-      measurements: (m, 4, 4) float64 `T_i_j`, the measured pose of vertex `j` in the frame
-        of vertex `i`, as in GTSAM's `BetweenFactor<Pose3>`: with `T_i = T_world_i`, the
-        residual of edge `k` is `se3.log(inv(Z) @ inv(T_i) @ T_j)`, `(v, omega)`.
+      measurements: (m, 4, 4) float64 `T_i_j`, or (m, 3, 3) for a planar graph: the measured
+        pose of vertex `j` in the frame of vertex `i`, as in GTSAM's `BetweenFactor<Pose3>`
+        (`<Pose2>`): with `T_i = T_world_i`, the residual of edge `k` is
+        `se3.log(inv(Z) @ inv(T_i) @ T_j)`, `(v, omega)` (`se2.log(...)`, `(v_x, v_y, theta)`).
       information: (m, 6, 6) float64 symmetric positive definite information matrices
         (inverse covariances) of those residuals, in jaxframes' tangent order `(v, omega)`:
         translation first, then rotation. GTSAM's order `(omega, v)` is
-        `information[:, P][:, :, P]` with `P = [3, 4, 5, 0, 1, 2]`.
+        `information[:, P][:, :, P]` with `P = [3, 4, 5, 0, 1, 2]`. For a planar graph
+        (m, 3, 3) in the order `(v_x, v_y, theta)`, which is GTSAM's `Pose2` order too.
       fixed: (n,) bool, True for the vertices that `FIX` lines name (held constant by a
         solver); all False when not given.
 
@@ -821,16 +829,22 @@ class PoseGraph:
     fixed: np.ndarray = None  # pyright: ignore[reportAssignmentType]
     _rotation_text: _RotationText | None = dataclasses.field(default=None, init=False, repr=False)
 
+    @property
+    def planar(self) -> bool:
+        """Whether the graph is planar (SE(2)): its measurements are (m, 3, 3)."""
+        return np.shape(self.measurements)[1:] == (3, 3)
+
     def __post_init__(self):
         if np.ndim(self.ids) != 1:
             raise ValueError(f"ids must have shape (n,), got {np.shape(self.ids)}")
         n, m = np.shape(self.ids)[0], np.shape(self.edges)[0]
+        frame, tangent = (3, 3) if self.planar else (4, 6)
         expected = {
             "ids": (n,),
-            "poses": (n, 4, 4),
+            "poses": (n, frame, frame),
             "edges": (m, 2),
-            "measurements": (m, 4, 4),
-            "information": (m, 6, 6),
+            "measurements": (m, frame, frame),
+            "information": (m, tangent, tangent),
             "fixed": (n,),
         }
         if self.fixed is None:
@@ -838,23 +852,16 @@ class PoseGraph:
         for name, shape in expected.items():
             value = getattr(self, name)
             if value is not None and np.shape(value) != shape:
+                kind = (
+                    "a planar graph, as its (m, 3, 3) measurements say"
+                    if self.planar
+                    else "a 3D graph, as its measurements are not (m, 3, 3); a planar graph "
+                    "has (n, 3, 3) poses, (m, 3, 3) measurements and (m, 3, 3) information"
+                )
                 raise ValueError(
                     f"PoseGraph.{name} must have shape {shape} for {n} vertices and {m} edges, "
-                    f"got {np.shape(value)}"
+                    f"got {np.shape(value)} ({kind})"
                 )
-
-
-def _upper_to_symmetric(values: np.ndarray) -> np.ndarray:
-    """(m, 6, 6) symmetric matrices of (m, 21) row-major upper triangles."""
-    M = np.zeros((len(values), 6, 6))
-    M[:, _UPPER[0], _UPPER[1]] = values
-    M[:, _UPPER[1], _UPPER[0]] = values
-    return M
-
-
-def _swap_halves(M: np.ndarray) -> np.ndarray:
-    """(..., 6, 6) information matrices between the orders (v, omega) and (omega, v)."""
-    return M[..., _SWAP_HALVES, :][..., :, _SWAP_HALVES]
 
 
 def _rpy_to_matrix(rpy: np.ndarray) -> np.ndarray:
@@ -891,23 +898,60 @@ def _matrix_to_rpy(R: np.ndarray) -> np.ndarray:
     return np.stack([roll, pitch, yaw], axis=-1)
 
 
-@dataclasses.dataclass(frozen=True)
+def _angle_to_matrix(theta: np.ndarray) -> np.ndarray:
+    """(..., 2, 2) rotations `[[cos, -sin], [sin, cos]]` of (...) angles (GTSAM's `Rot2`)."""
+    c, s = np.cos(theta), np.sin(theta)
+    return np.stack([np.stack([c, -s], axis=-1), np.stack([s, c], axis=-1)], axis=-2)
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
 class _GraphFormat:
-    """What distinguishes the two text formats of 3D pose graphs."""
+    """What distinguishes the four text formats of pose graphs (g2o and TORO, 3D and planar)."""
 
     name: str  # the reader's name, for messages
     vertex: str
     edge: str
-    rotation: str  # the rotation fields after x y z, as in messages
-    rotation_width: int
+    translation: str  # the translation fields after the id(s), as in messages
+    rotation: str  # the rotation fields after them
     kind: str  # _RotationText.kind
+    information: str  # the information fields after them, as in messages
+    # (row, column) in jaxframes' tangent order of each information number of an edge line,
+    # in the order of the file.
+    information_index: tuple[np.ndarray, np.ndarray]
+    default_information: bool = False  # whether the reader takes `default_information=`
+    skipped: tuple[str, ...] = ()  # tags checked and skipped, as GTSAM's loaders skip them
+
+    @property
+    def planar(self) -> bool:
+        return self.kind == "angle"
+
+    @property
+    def graph_kind(self) -> str:
+        return "planar" if self.planar else "3D"
+
+    @property
+    def translation_width(self) -> int:
+        return len(self.translation.split())
+
+    @property
+    def pose_width(self) -> int:
+        """The numbers of a pose: translation, then rotation."""
+        return self.translation_width + len(self.rotation.split())
+
+    @property
+    def tangent(self) -> int:
+        return 3 if self.planar else 6
 
     def to_matrix(self, rotation: np.ndarray) -> np.ndarray:
+        if self.kind == "angle":
+            return _angle_to_matrix(rotation[..., 0])
         if self.kind == "rpy":
             return _rpy_to_matrix(rotation)
         return _host.quaternion_to_matrix(rotation[..., [3, 0, 1, 2]])
 
     def from_matrix(self, R: np.ndarray) -> np.ndarray:
+        if self.kind == "angle":  # in (-pi, pi]: + 0.0 turns atan2(-0, -1) = -pi into pi
+            return np.arctan2(R[..., 1, 0] + 0.0, R[..., 0, 0] + 0.0)[..., None]
         if self.kind == "rpy":
             return _matrix_to_rpy(R)
         return _host.matrix_to_quaternion(R)[..., [1, 2, 3, 0]]
@@ -916,22 +960,87 @@ class _GraphFormat:
         """The same numbers, a quaternion negated where its sign is not canonical: the same
         matrix, bit for bit, signed zeros included (each term of `quaternion_to_matrix` is a
         product of two components, and `(-a) (-b)` is `a b` exactly)."""
-        if self.kind == "rpy":
+        if self.kind != "quaternion_xyzw":
             return rotation
         q_wxyz = rotation[..., [3, 0, 1, 2]]
         first = np.take_along_axis(q_wxyz, np.argmax(q_wxyz != 0, axis=-1)[..., None], axis=-1)
         return np.where(first < 0, -rotation, rotation)
 
+    def frames(self, path, numbers: np.ndarray, lines: list[int]) -> np.ndarray:
+        """(k, 4, 4) frames, or (k, 3, 3) planar ones, of the (k, pose_width) numbers of k
+        poses read from `lines`; a quaternion of norm 0 is an error naming its line."""
+        d = self.translation_width
+        if self.kind == "quaternion_xyzw":
+            _check_quaternions(path, numbers[:, [d + 3, d, d + 1, d + 2]], lines)
+        R = self.to_matrix(numbers[:, d:])
+        if not self.planar:
+            return _host.assemble(R, numbers[:, :d])
+        T = np.zeros((len(numbers), 3, 3))
+        T[:, :2, :2], T[:, :2, 2], T[:, 2, 2] = R, numbers[:, :2], 1.0
+        return T
+
 
 _G2O = _GraphFormat(
-    "read_g2o", "VERTEX_SE3:QUAT", "EDGE_SE3:QUAT", "qx qy qz qw", 4, "quaternion_xyzw"
+    "read_g2o",
+    "VERTEX_SE3:QUAT",
+    "EDGE_SE3:QUAT",
+    "x y z",
+    "qx qy qz qw",
+    "quaternion_xyzw",
+    "21 upper-triangular information entries",
+    np.triu_indices(6),  # row-major upper triangle; g2o's order is (v, omega) already
 )
-_TORO = _GraphFormat("read_toro3d", "VERTEX3", "EDGE3", "roll pitch yaw", 3, "rpy")
+_G2O_2D = _GraphFormat(
+    "read_g2o",
+    "VERTEX_SE2",
+    "EDGE_SE2",
+    "x y",
+    "theta",
+    "angle",
+    "6 upper-triangular information entries",
+    np.triu_indices(3),  # over (x, y, theta): g2o's types_slam2d, GTSAM's NoiseFormatG2O
+)
+_TORO = _GraphFormat(
+    "read_toro3d",
+    "VERTEX3",
+    "EDGE3",
+    "x y z",
+    "roll pitch yaw",
+    "rpy",
+    "21 upper-triangular information entries",
+    # GTSAM's load3D takes EDGE3's 21 numbers as the upper triangle of the information in its
+    # own tangent order (omega, v) (dataset.cpp, `operator>>(istream&, Matrix6&)`).
+    (_SWAP_HALVES[np.triu_indices(6)[0]], _SWAP_HALVES[np.triu_indices(6)[1]]),
+    default_information=True,
+)
+_TORO_2D = _GraphFormat(
+    "read_toro2d",
+    "VERTEX2",
+    "EDGE2",
+    "x y",
+    "theta",
+    "angle",
+    "6 information entries I11 I12 I22 I33 I13 I23",
+    # TORO's `inf_ff inf_fs inf_ss inf_rr inf_fr inf_sr` over (forward, sideward, rotation) =
+    # (x, y, theta), as GTSAM's load2D reads it with NoiseFormatTORO (dataset.cpp,
+    # `createNoiseModel`).
+    (np.array([0, 0, 1, 2, 0, 1]), np.array([0, 1, 1, 2, 2, 2])),
+    default_information=True,
+    skipped=("EQUIV",),  # TORO's `EQUIV id1 id2` (merge two nodes), which load2D skips
+)
+_FORMAT_OF_TAG = {
+    tag: fmt for fmt in (_G2O, _G2O_2D, _TORO, _TORO_2D) for tag in (fmt.vertex, fmt.edge)
+}
 
 
-def _read_graph(path, fmt: _GraphFormat, default_information=None) -> PoseGraph:
-    other = {_G2O.vertex, _G2O.edge} if fmt is _TORO else {_TORO.vertex, _TORO.edge}
-    other_reader = _G2O.name if fmt is _TORO else _TORO.name
+def _read_graph(path, formats: tuple[_GraphFormat, ...], default_information=None) -> PoseGraph:
+    """The graph of a file in one of `formats` (one reader's), which the first vertex or edge
+    line chooses; a file without either is read as `formats[0]`."""
+    reader = formats[0].name
+    skipped = [tag for f in formats for tag in f.skipped]
+    tags = [tag for f in formats for tag in (f.vertex, f.edge)] + ["FIX"] + skipped
+    reads = f"{reader} reads {', '.join(tags[:-1])} and {tags[-1]} lines"
+    fmt, first = formats[0], None  # first: (line, tag) of the first vertex or edge line
     vertex_rows: dict[int, int] = {}  # id -> row
     vertex_lines: list[int] = []
     vertex_numbers: list[list[float]] = []
@@ -940,38 +1049,63 @@ def _read_graph(path, fmt: _GraphFormat, default_information=None) -> PoseGraph:
     edge_numbers: list[list[float]] = []
     edge_information: list[list[float] | None] = []
     fixed: list[tuple[int, int]] = []  # (id, line)
-    pose_width = 3 + fmt.rotation_width
     for number, text in _lines(path):
         where = _where(path, number)
         fields = text.split()
         tag = fields[0]
+        line_format = _FORMAT_OF_TAG.get(tag)
+        if tag == "FIX":
+            if len(fields) < 2:
+                raise ValueError(f"{where}: FIX needs at least one vertex id")
+            fixed += [(_id(path, number, f, "the FIX vertex id"), number) for f in fields[1:]]
+            continue
+        if tag in skipped:
+            if len(fields) != 3:
+                raise ValueError(f"{where}: {tag} needs two vertex ids, got {text[:80]!r}")
+            for field in fields[1:]:
+                _id(path, number, field, f"the {tag} vertex id")
+            continue
+        if line_format is None:
+            raise ValueError(f"{where}: unknown tag {tag!r}: {reads}")
+        if line_format not in formats:
+            raise ValueError(f"{where}: {reads}, got {tag} (read by {line_format.name})")
+        if first is None:
+            fmt, first = line_format, (number, tag)
+        elif line_format is not fmt:
+            raise ValueError(
+                f"{where}: a {line_format.graph_kind} {tag} line in a {fmt.graph_kind} file "
+                f"(line {first[0]}: {first[1]}): {reader} reads a 3D or a planar graph, not both"
+            )
+        pose_width = fmt.pose_width
         if tag == fmt.vertex:
             if len(fields) != 2 + pose_width:
                 raise ValueError(
-                    f"{where}: {tag} needs id x y z {fmt.rotation} ({1 + pose_width} fields "
-                    f"after the tag), got {len(fields) - 1}: {text[:80]!r}"
+                    f"{where}: {tag} needs id {fmt.translation} {fmt.rotation} "
+                    f"({1 + pose_width} fields after the tag), got {len(fields) - 1}: "
+                    f"{text[:80]!r}"
                 )
             vertex_id = _id(path, number, fields[1], "the vertex id")
             if vertex_id in vertex_rows:
-                first = vertex_lines[vertex_rows[vertex_id]]
+                first_line = vertex_lines[vertex_rows[vertex_id]]
                 raise ValueError(
-                    f"{where}: vertex id {vertex_id} appears twice (first on line {first})"
+                    f"{where}: vertex id {vertex_id} appears twice (first on line {first_line})"
                 )
             vertex_rows[vertex_id] = len(vertex_numbers)
             vertex_lines.append(number)
             vertex_numbers.append(_numbers(path, number, fields[2:]))
-        elif tag == fmt.edge:
+        else:
+            count = len(fmt.information_index[0])
             bare = default_information is not None and len(fields) == 3 + pose_width
-            if len(fields) != 3 + pose_width + 21 and not bare:
+            if len(fields) != 3 + pose_width + count and not bare:
                 hint = (
                     " (pass default_information= for a file whose edges have none)"
-                    if fmt is _TORO and len(fields) == 3 + pose_width
+                    if fmt.default_information and len(fields) == 3 + pose_width
                     else ""
                 )
                 raise ValueError(
-                    f"{where}: {tag} needs id1 id2 x y z {fmt.rotation} and the 21 "
-                    f"upper-triangular information entries ({2 + pose_width + 21} fields after "
-                    f"the tag), got {len(fields) - 1}{hint}: {text[:80]!r}"
+                    f"{where}: {tag} needs id1 id2 {fmt.translation} {fmt.rotation} and the "
+                    f"{fmt.information} ({2 + pose_width + count} fields after the tag), got "
+                    f"{len(fields) - 1}{hint}: {text[:80]!r}"
                 )
             id1 = _id(path, number, fields[1], "the first vertex id")
             id2 = _id(path, number, fields[2], "the second vertex id")
@@ -982,28 +1116,13 @@ def _read_graph(path, fmt: _GraphFormat, default_information=None) -> PoseGraph:
             edge_lines.append(number)
             edge_numbers.append(values[:pose_width])
             edge_information.append(None if bare else values[pose_width:])
-        elif tag == "FIX":
-            if len(fields) < 2:
-                raise ValueError(f"{where}: FIX needs at least one vertex id")
-            fixed += [(_id(path, number, f, "the FIX vertex id"), number) for f in fields[1:]]
-        elif tag in other:
-            raise ValueError(
-                f"{where}: {fmt.name} reads {fmt.vertex}, {fmt.edge} and FIX lines, got {tag} "
-                f"(read by {other_reader})"
-            )
-        else:
-            raise ValueError(
-                f"{where}: unknown tag {tag!r}: {fmt.name} reads {fmt.vertex}, {fmt.edge} and "
-                "FIX lines"
-            )
 
     # Vertices.
-    vertices = np.asarray(vertex_numbers, dtype=np.float64).reshape(-1, pose_width)
+    d = fmt.translation_width
+    vertices = np.asarray(vertex_numbers, dtype=np.float64).reshape(-1, fmt.pose_width)
     poses = None
     if vertex_rows:
-        if fmt is _G2O:
-            _check_quaternions(path, vertices[:, [6, 3, 4, 5]], vertex_lines)
-        poses = _host.assemble(fmt.to_matrix(vertices[:, 3:]), vertices[:, :3])
+        poses = fmt.frames(path, vertices, vertex_lines)
     else:  # ids in the order the edges name them
         for id1, id2 in edge_ids:
             vertex_rows.setdefault(id1, len(vertex_rows))
@@ -1020,10 +1139,8 @@ def _read_graph(path, fmt: _GraphFormat, default_information=None) -> PoseGraph:
                     f"which has no {fmt.vertex} line"
                 )
             rows[k, end] = row
-    measured = np.asarray(edge_numbers, dtype=np.float64).reshape(-1, pose_width)
-    if fmt is _G2O:
-        _check_quaternions(path, measured[:, [6, 3, 4, 5]], edge_lines)
-    measurements = _host.assemble(fmt.to_matrix(measured[:, 3:]), measured[:, :3])
+    measured = np.asarray(edge_numbers, dtype=np.float64).reshape(-1, fmt.pose_width)
+    measurements = fmt.frames(path, measured, edge_lines)
     information = _edge_information(path, fmt, edge_information, edge_lines, default_information)
 
     is_fixed = np.zeros(len(vertex_rows), dtype=bool)
@@ -1044,7 +1161,7 @@ def _read_graph(path, fmt: _GraphFormat, default_information=None) -> PoseGraph:
         information=information,
         fixed=is_fixed,
     )
-    text = _RotationText(fmt.kind, vertices[:, 3:] if poses is not None else None, measured[:, 3:])
+    text = _RotationText(fmt.kind, vertices[:, d:] if poses is not None else None, measured[:, d:])
     object.__setattr__(graph, "_rotation_text", text)
     return graph
 
@@ -1057,40 +1174,42 @@ def _id(path, number: int, field: str, what: str) -> int:
 
 
 def _edge_information(path, fmt, entries, lines, default_information) -> np.ndarray:
-    """(m, 6, 6) information matrices in (v, omega) order, each checked positive definite."""
+    """(m, k, k) information matrices in jaxframes' tangent order (k = 6, or 3 for a planar
+    graph), each checked positive definite."""
+    k = fmt.tangent
     default = None
     if default_information is not None:
         default = np.asarray(default_information, dtype=np.float64)
-        if default.shape != (6, 6) or not np.array_equal(default, default.T):
+        if default.shape != (k, k) or not np.array_equal(default, default.T):
             raise ValueError(
-                f"default_information must be a symmetric (6, 6) matrix, got shape "
-                f"{default.shape}" + (" (not symmetric)" if default.shape == (6, 6) else "")
+                f"default_information must be a symmetric ({k}, {k}) matrix, got shape "
+                f"{default.shape}" + (" (not symmetric)" if default.shape == (k, k) else "")
             )
         if not _positive_definite(default[None])[0]:
             raise ValueError("default_information is not positive definite")
-    upper = np.asarray(
-        [np.zeros(21) if e is None else e for e in entries], dtype=np.float64
-    ).reshape(-1, 21)
-    M = _upper_to_symmetric(upper)
-    if fmt is _TORO:
-        # GTSAM's load3D takes EDGE3's 21 numbers as the upper triangle of the information in
-        # its own tangent order (omega, v) (dataset.cpp, `operator>>(istream&, Matrix6&)`).
-        M = _swap_halves(M)
+    rows, columns = fmt.information_index
+    values = np.asarray(
+        [np.zeros(len(rows)) if e is None else e for e in entries], dtype=np.float64
+    ).reshape(-1, len(rows))
+    M = np.zeros((len(values), k, k))
+    M[:, rows, columns] = values
+    M[:, columns, rows] = values
     bare = np.asarray([e is None for e in entries], dtype=bool)
     if default is not None and bare.any():
         M[bare] = default
     ok = _positive_definite(M)
     if not ok.all():
-        k = int(np.argmin(ok))
+        j = int(np.argmin(ok))
         raise ValueError(
-            f"{_where(path, lines[k])}: the information matrix of this {fmt.edge} is not "
-            "positive definite (its Cholesky factorisation fails)"
+            f"{_where(path, lines[j])}: the information matrix of this {fmt.edge} is not "
+            f"positive definite (its Cholesky factorisation fails), with its numbers taken as "
+            f"the {fmt.information}"
         )
     return M
 
 
 def _positive_definite(M: np.ndarray) -> np.ndarray:
-    """(m,) bool: which of (m, 6, 6) symmetric matrices have a Cholesky factor."""
+    """(m,) bool: which of (m, k, k) symmetric matrices have a Cholesky factor."""
     try:
         np.linalg.cholesky(M)
         return np.ones(len(M), dtype=bool)
@@ -1104,7 +1223,16 @@ def _positive_definite(M: np.ndarray) -> np.ndarray:
         return ok
 
 
-def _write_graph(path, graph: PoseGraph, fmt: _GraphFormat) -> None:
+def _write_graph(path, graph: PoseGraph, formats: tuple[_GraphFormat, ...]) -> None:
+    """Writes `graph` in the one of `formats` (one writer's) of its dimension."""
+    fmt = next((f for f in formats if f.planar == graph.planar), None)
+    if fmt is None:
+        writer = "write_" + formats[0].name.removeprefix("read_")
+        raise ValueError(
+            f"{writer} writes {formats[0].graph_kind} pose graphs, got a "
+            f"{'planar' if graph.planar else '3D'} one (measurements "
+            f"{np.shape(graph.measurements)})"
+        )
     ids = np.asarray(graph.ids)
     if ids.ndim != 1 or not np.issubdtype(ids.dtype, np.integer):
         raise ValueError(f"graph.ids must be (n,) integers, got {ids.shape} {ids.dtype}")
@@ -1118,9 +1246,9 @@ def _write_graph(path, graph: PoseGraph, fmt: _GraphFormat) -> None:
         raise ValueError(
             f"graph.edges must be row indices in [0, {n}), got {edges.min()} to {edges.max()}"
         )
-    m = len(edges)
-    Z = _host.float64_array(graph.measurements, "graph.measurements", (4, 4))
-    information = _host.float64_array(graph.information, "graph.information", (6, 6))
+    m, d, k = len(edges), fmt.translation_width, fmt.tangent
+    Z = _host.float64_array(graph.measurements, "graph.measurements", (d + 1, d + 1))
+    information = _host.float64_array(graph.information, "graph.information", (k, k))
     if Z.shape[0] != m or information.shape[0] != m:
         raise ValueError(
             f"graph.measurements and graph.information must have {m} rows to match graph.edges, "
@@ -1141,11 +1269,11 @@ def _write_graph(path, graph: PoseGraph, fmt: _GraphFormat) -> None:
 
     lines: list[str] = []
     if graph.poses is not None:
-        T = _host.float64_array(graph.poses, "graph.poses", (4, 4))
+        T = _host.float64_array(graph.poses, "graph.poses", (d + 1, d + 1))
         if T.shape[0] != n:
-            raise ValueError(f"graph.poses must have shape ({n}, 4, 4), got {T.shape}")
+            raise ValueError(f"graph.poses must have shape ({n}, {d + 1}, {d + 1}), got {T.shape}")
         rotations = _rotations(fmt, T, text.vertices if text is not None else None)
-        for vertex_id, t, r in zip(ids, T[:, :3, 3], rotations):
+        for vertex_id, t, r in zip(ids, T[:, :d, d], rotations):
             lines.append(" ".join([fmt.vertex, _text(vertex_id), *map(_text, (*t, *r))]))
     else:
         named = np.zeros(n, dtype=bool)
@@ -1155,22 +1283,25 @@ def _write_graph(path, graph: PoseGraph, fmt: _GraphFormat) -> None:
                 f"graph.poses is None and vertex id {ids[int(np.argmin(named))]} is in no edge: "
                 "a file without vertex lines cannot hold it"
             )
-    lines += [f"FIX {_text(vertex_id)}" for vertex_id in ids[fixed]]
-    if fmt is _TORO:
-        information = _swap_halves(information)  # GTSAM's (omega, v), as load3D reads EDGE3
-    upper = information[:, _UPPER[0], _UPPER[1]]
+    rows, columns = fmt.information_index
+    numbers = information[:, rows, columns]
     rotations = _rotations(fmt, Z, text.edges if text is not None else None)
-    for (i, j), t, r, u in zip(edges, Z[:, :3, 3], rotations, upper):
-        numbers = " ".join(map(_text, (*t, *r, *u)))
-        lines.append(f"{fmt.edge} {_text(ids[i])} {_text(ids[j])} {numbers}")
+    for (i, j), t, r, u in zip(edges, Z[:, :d, d], rotations, numbers):
+        values = " ".join(map(_text, (*t, *r, *u)))
+        lines.append(f"{fmt.edge} {_text(ids[i])} {_text(ids[j])} {values}")
+    # FIX last: GTSAM 4.3's load2D stops at a line of another tag with fewer than two numbers
+    # (it reads two ids after any tag it does not know), and g2o fixes only known vertices.
+    lines += [f"FIX {_text(vertex_id)}" for vertex_id in ids[fixed]]
     with open(path, "w", encoding="utf-8") as f:
         f.write("".join(line + "\n" for line in lines))
 
 
 def _rotations(fmt: _GraphFormat, T: np.ndarray, read: np.ndarray | None) -> np.ndarray:
-    """The rotation fields of (k, 4, 4) frames: the numbers they were read from where those
-    still give the rotation bit for bit, the canonical conversion of the matrix elsewhere."""
-    R = T[:, :3, :3]
+    """The rotation fields of (k, 4, 4) frames (or (k, 3, 3) planar ones): the numbers they
+    were read from where those still give the rotation bit for bit, the canonical conversion
+    of the matrix elsewhere."""
+    d = fmt.translation_width
+    R = T[:, :d, :d]
     rotations = fmt.from_matrix(R)
     if read is not None and read.shape == rotations.shape:
         R_read = fmt.to_matrix(read)
@@ -1180,27 +1311,35 @@ def _rotations(fmt: _GraphFormat, T: np.ndarray, read: np.ndarray | None) -> np.
 
 
 def read_g2o(path: str | os.PathLike) -> PoseGraph:
-    """Reads a 3D pose graph in g2o's format (`VERTEX_SE3:QUAT`, `EDGE_SE3:QUAT`, `FIX`).
+    """Reads a 3D or planar pose graph in g2o's format (`VERTEX_SE3:QUAT`, `EDGE_SE3:QUAT`,
+    or `VERTEX_SE2`, `EDGE_SE2`; `FIX`).
 
-    Lines, one record each (g2o's types_slam3d; GTSAM's `readG2o(path, is3D=True)`):
+    Lines, one record each (g2o's types_slam3d and types_slam2d; GTSAM's `readG2o(path,
+    is3D=True)` and `readG2o(path, is3D=False)`):
 
         VERTEX_SE3:QUAT id x y z qx qy qz qw
         EDGE_SE3:QUAT id1 id2 x y z qx qy qz qw I11 I12 ... I16 I22 ... I26 ... I66
+        VERTEX_SE2 id x y theta
+        EDGE_SE2 id1 id2 x y theta I11 I12 I13 I22 I23 I33
         FIX id [id ...]
 
-    A vertex is `T_world_vertex` (translation, then the quaternion scalar last); an edge is
-    the measured `T_id1_id2` and the 21 entries of its information matrix's upper triangle,
-    row by row, in g2o's order (translation x y z, then rotation), which is jaxframes'
-    `(v, omega)`: they are kept as they are. Quaternions are normalised (the rotation of
-    `q / |q|`). `#` comment lines and blank lines are skipped.
+    The first vertex or edge line decides the graph's kind: 3D tags give a 3D graph, planar
+    tags a planar one (`PoseGraph.planar`), and a line of the other kind is an error. A vertex
+    is `T_world_vertex`; an edge is the measured `T_id1_id2` and the entries of its
+    information matrix's upper triangle, row by row, in g2o's order (translation, then
+    rotation), which is jaxframes' `(v, omega)`, or `(v_x, v_y, theta)` in 2D: they are kept
+    as they are. 3D quaternions are scalar last, and normalised (the rotation of `q / |q|`);
+    planar angles are radians, `R = [[cos, -sin], [sin, cos]]`. `#` comment lines and blank
+    lines are skipped.
 
     Conventions: the information is taken, as GTSAM takes it, for the residual
-    `se3.log(inv(Z) @ inv(T_i) @ T_j)` in `(v, omega)` order. GTSAM 4.3.0 moves every block
-    of the matrix to its order `(omega, v)`: `P M P^T`, the off-diagonal blocks included.
-    Older GTSAM releases copied the off-diagonal blocks unmoved, which transposes them
-    (reported in borglab/gtsam PR 1310): for a file whose off-diagonal blocks are not
-    symmetric, they hold another matrix than this reader returns. g2o's own solver measures
-    an edge's error by the residual pose's translation and its quaternion's vector part (g2o's
+    `se3.log(inv(Z) @ inv(T_i) @ T_j)` in `(v, omega)` order (`se2.log(...)` in
+    `(v_x, v_y, theta)` order, GTSAM's `Pose2` order, for a planar graph). GTSAM 4.3.0 moves
+    every block of a 3D matrix to its order `(omega, v)`: `P M P^T`, the off-diagonal blocks
+    included. Older GTSAM releases copied the off-diagonal blocks unmoved, which transposes
+    them (reported in borglab/gtsam PR 1310): for a file whose off-diagonal blocks are not
+    symmetric, they hold another matrix than this reader returns. g2o's own solver measures a
+    3D edge's error by the residual pose's translation and its quaternion's vector part (g2o's
     `toVectorMQT`), about half the rotation vector, so that the same file weights rotation
     errors about 4 times less there than here and in GTSAM.
 
@@ -1210,41 +1349,46 @@ def read_g2o(path: str | os.PathLike) -> PoseGraph:
     Returns:
       A `PoseGraph`: `ids` in the order of the vertex lines (or of first mention by the edges
       when the file has no vertex lines, `poses` then `None`), `edges` as row indices,
-      `information` in `(v, omega)` order, `fixed` from the `FIX` lines.
+      `information` in `(v, omega)` (or `(v_x, v_y, theta)`) order, `fixed` from the `FIX`
+      lines.
 
     Raises:
       ValueError: naming the file and line for a line with the wrong number of fields, a
         non-number or non-finite number, a non-integer id, a vertex id that appears twice, an
         edge from a vertex to itself, an edge or `FIX` naming a vertex id without a vertex line
         (when the file has vertex lines), a quaternion of norm 0, an information matrix that
-        is not positive definite (Cholesky), or any other tag (`VERTEX3` and `EDGE3` are read
-        by `read_toro3d`; g2o's landmark, 2D and parameter tags are not pose-graph content
+        is not positive definite (Cholesky), a planar line in a 3D file or a 3D line in a
+        planar one, or any other tag (`VERTEX3`, `EDGE3` are read by `read_toro3d`, `VERTEX2`,
+        `EDGE2` by `read_toro2d`; g2o's landmark and parameter tags are not pose-graph content
         of this kind).
     """
-    return _read_graph(path, _G2O)
+    return _read_graph(path, (_G2O, _G2O_2D))
 
 
 def write_g2o(path: str | os.PathLike, graph: PoseGraph) -> None:
     """Writes a `PoseGraph` in g2o's format, floats in `repr` precision (see `read_g2o`).
 
-    The vertex lines (only when `graph.poses` is not `None`), one `FIX id` line per fixed
-    vertex, then the edge lines with the upper triangle of each information matrix, row by
-    row, in `(v, omega)` order (g2o's). Quaternions are the canonical (`w >= 0`) unit
-    quaternions of the rotations, except that a rotation `read_g2o` read and that is still
-    the same, bit for bit, is written with the file's own four numbers (sign made
-    canonical): so `read_g2o(write_g2o(read_g2o(f)))` gives the same arrays as
-    `read_g2o(f)`, and a second write the same bytes.
+    The vertex lines (only when `graph.poses` is not `None`), the edge lines with the upper
+    triangle of each information matrix, row by row, in `(v, omega)` order (g2o's), then one
+    `FIX id` line per fixed vertex; `VERTEX_SE2` and `EDGE_SE2` lines, the information in
+    `(v_x, v_y, theta)` order, for a planar graph. (The `FIX` lines come last because GTSAM
+    4.3's 2D loader reads nothing after a `FIX` line with a single id.) Quaternions are the
+    canonical (`w >= 0`) unit quaternions of the rotations, angles `atan2(R[1, 0], R[0, 0])`
+    in `(-pi, pi]`, except that a rotation that a reader read and that is still the same, bit
+    for bit, is written with the file's own numbers (a quaternion's sign made canonical; an
+    angle as it was, outside `(-pi, pi]` too): so `read_g2o(write_g2o(read_g2o(f)))` gives
+    the same arrays as `read_g2o(f)`, and a second write the same bytes.
 
     Args:
       path: the file (overwritten).
-      graph: the graph; `poses` and `measurements` rigid.
+      graph: the graph, 3D or planar; `poses` and `measurements` rigid.
 
     Raises:
       ValueError: for inconsistent shapes, repeated ids, edge indices out of range, an
         information matrix that is not exactly symmetric, or, when `poses` is `None`, an id
         that no edge names (a file without vertex lines cannot hold it).
     """
-    _write_graph(path, graph, _G2O)
+    _write_graph(path, graph, (_G2O, _G2O_2D))
 
 
 def read_toro3d(
@@ -1284,19 +1428,20 @@ def read_toro3d(
 
     Raises:
       ValueError: naming the file and line for the errors listed in `read_g2o` (the tags
-        `VERTEX_SE3:QUAT` and `EDGE_SE3:QUAT` are read by `read_g2o`), and for a
-        `default_information` that is not a symmetric positive definite (6, 6) matrix.
+        `VERTEX_SE3:QUAT` and `EDGE_SE3:QUAT` are read by `read_g2o`, `VERTEX2` and `EDGE2`
+        by `read_toro2d`), and for a `default_information` that is not a symmetric positive
+        definite (6, 6) matrix.
     """
-    return _read_graph(path, _TORO, default_information)
+    return _read_graph(path, (_TORO,), default_information)
 
 
 def write_toro3d(path: str | os.PathLike, graph: PoseGraph) -> None:
-    """Writes a `PoseGraph` in TORO's 3D format as GTSAM's `load3D` reads it (see
+    """Writes a 3D `PoseGraph` in TORO's 3D format as GTSAM's `load3D` reads it (see
     `read_toro3d`), floats in `repr` precision.
 
-    The `VERTEX3` lines (only when `graph.poses` is not `None`), one `FIX id` line per fixed
-    vertex, then the `EDGE3` lines, each with the upper triangle of its information matrix
-    in GTSAM's order `(omega, v)`. Angles are `roll, pitch, yaw` of
+    The `VERTEX3` lines (only when `graph.poses` is not `None`), the `EDGE3` lines, each with
+    the upper triangle of its information matrix in GTSAM's order `(omega, v)`, then one
+    `FIX id` line per fixed vertex (see `write_g2o`). Angles are `roll, pitch, yaw` of
     `R = Rz(yaw) @ Ry(pitch) @ Rx(roll)`, pitch in `[-pi/2, pi/2]` (yaw 0 at gimbal lock),
     except that a rotation `read_toro3d` read and that is still the same, bit for bit, is
     written with the file's own angles, so a read -> write -> read cycle gives the same
@@ -1307,6 +1452,77 @@ def write_toro3d(path: str | os.PathLike, graph: PoseGraph) -> None:
       graph: the graph; `poses` and `measurements` rigid.
 
     Raises:
-      ValueError: as `write_g2o`.
+      ValueError: as `write_g2o`, and for a planar graph (`write_toro2d` writes those).
     """
-    _write_graph(path, graph, _TORO)
+    _write_graph(path, graph, (_TORO,))
+
+
+def read_toro2d(
+    path: str | os.PathLike, *, default_information: np.ndarray | None = None
+) -> PoseGraph:
+    """Reads a planar pose graph in TORO's 2D format as GTSAM's `load2D` reads it (`VERTEX2`,
+    `EDGE2`).
+
+    Lines, one record each (TORO's `.graph` files; GTSAM's `load2D`, with the data sets
+    `w100.graph` and `w10000.graph`):
+
+        VERTEX2 id x y theta
+        EDGE2 id1 id2 x y theta I11 I12 I22 I33 I13 I23
+        FIX id [id ...]
+        EQUIV id1 id2
+
+    A vertex is `T_world_vertex = [[R(theta), (x, y)], [0, 1]]`, angles in radians; an edge
+    the measured `T_id1_id2` (GTSAM's `BetweenFactor<Pose2>`: the residual is
+    `se2.log(inv(Z) @ inv(T_i) @ T_j)`, `(v_x, v_y, theta)`). Its six numbers are the
+    information matrix over `(x, y, theta)` in TORO's order `inf_ff inf_fs inf_ss inf_rr
+    inf_fr inf_sr` (forward, sideward, rotation), as GTSAM's `load2D(path,
+    noiseFormat=NoiseFormatTORO)` reads them. `load2D`'s default, `NoiseFormatAUTO`, guesses
+    instead: numbers that are zero but for I11, I22, I33 are read there as a covariance
+    (`NoiseFormatGRAPH`), numbers zero but for the 1st, 4th and 6th as a covariance in g2o's
+    order, anything else is refused; on the identity matrices of `w100.graph` and
+    `w10000.graph` all these readings agree. A file of these tags with g2o's order of the
+    numbers (GTSAM's `w100_30.g2o`, which `readG2o(path, is3D=False)` reads so) means another
+    matrix here, and is refused where that one is not positive definite. `EQUIV` lines
+    (TORO's merges of two nodes) are checked and skipped, as `load2D` skips them; the writers
+    write none. `FIX` is g2o's tag, accepted as in `read_toro3d`. `#` comment lines and blank
+    lines are skipped.
+
+    Args:
+      path: the file.
+      default_information: optional (3, 3) symmetric positive definite information, in
+        `(v_x, v_y, theta)` order, for `EDGE2` lines that end after the angle; without it such
+        a line is an error.
+
+    Returns:
+      A planar `PoseGraph` (see `read_g2o`): (n, 3, 3) `poses`, `None` when the file has no
+      `VERTEX2` lines (`ids` then in the order the edges name them), (m, 3, 3)
+      `measurements` and `information` in `(v_x, v_y, theta)` order.
+
+    Raises:
+      ValueError: naming the file and line for the errors listed in `read_g2o` (the 3D tags
+        `VERTEX3` and `EDGE3` are read by `read_toro3d`, the g2o tags by `read_g2o`), an
+        `EQUIV` line without two integer ids, and for a `default_information` that is not a
+        symmetric positive definite (3, 3) matrix.
+    """
+    return _read_graph(path, (_TORO_2D,), default_information)
+
+
+def write_toro2d(path: str | os.PathLike, graph: PoseGraph) -> None:
+    """Writes a planar `PoseGraph` in TORO's 2D format as GTSAM's `load2D` reads it (see
+    `read_toro2d`), floats in `repr` precision.
+
+    The `VERTEX2` lines (only when `graph.poses` is not `None`), the `EDGE2` lines, each with
+    its information matrix in TORO's order `I11 I12 I22 I33 I13 I23`, then one `FIX id` line
+    per fixed vertex (see `write_g2o`). Angles are `atan2(R[1, 0], R[0, 0])` in `(-pi, pi]`, except
+    that a rotation that a reader read and that is still the same, bit for bit, is written
+    with the file's own angle, so a read -> write -> read cycle gives the same arrays and a
+    second write the same bytes.
+
+    Args:
+      path: the file (overwritten).
+      graph: the planar graph; `poses` and `measurements` rigid.
+
+    Raises:
+      ValueError: as `write_g2o`, and for a 3D graph (`write_toro3d` writes those).
+    """
+    _write_graph(path, graph, (_TORO_2D,))
