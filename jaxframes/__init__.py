@@ -18,6 +18,7 @@ from . import sim3 as sim3
 from . import so2 as so2
 from . import so3 as so3
 from . import trajectory as trajectory
+from . import uncertain as uncertain
 from ._checking import checked as checked
 from ._graph import FrameGraph as FrameGraph
 from ._jit import public
@@ -73,4 +74,5 @@ __all__ = [
     "to_local",
     "trajectory",
     "translation",
+    "uncertain",
 ]

@@ -23,6 +23,7 @@ from jax.typing import ArrayLike
 from . import _host, _quaternion, _so3
 from ._camera import opencv_to_opengl, opengl_to_opencv
 from ._frames import _assemble, _broadcast_matrix_vector, _frame_arg
+from ._uncertain import _checked, _from_left, _to_left
 from ._validation import align_batch, as_float_arrays, check_trailing_shape, common_float_dtype
 from .io import _COLMAP_MODEL_PARAMS, ColmapCamera
 
@@ -41,6 +42,10 @@ __all__ = [
     "to_jaxlie_wxyz_xyz",
     "from_scipy_rotation",
     "to_scipy_rotation",
+    "to_gtsam_pose3_covariance",
+    "from_gtsam_pose3_covariance",
+    "to_colmap_rigid3d_covariance",
+    "from_colmap_rigid3d_covariance",
 ]
 
 
@@ -316,3 +321,85 @@ def to_scipy_rotation(R: ArrayLike) -> Any:
     if matrices.ndim > 3 and np.lib.NumpyVersion(scipy.__version__) < "1.14.0":
         matrices = matrices.reshape(-1, 3, 3)
     return Rotation.from_matrix(matrices)
+
+
+def _swap_halves(Sigma: jax.Array) -> jax.Array:
+    """`P Sigma P^T` with `P = [[0, 1], [1, 0]]` (3x3 blocks): `(v, omega)` <-> `(omega, v)`.
+    `P` is its own inverse."""
+    rows = jnp.concatenate([Sigma[..., 3:, :], Sigma[..., :3, :]], axis=-2)
+    return jnp.concatenate([rows[..., 3:], rows[..., :3]], axis=-1)
+
+
+def to_gtsam_pose3_covariance(Sigma: ArrayLike) -> jax.Array:
+    """GTSAM's `Pose3` covariance (a noise model's or `Marginals.marginalCovariance`'s) of
+    jaxframes' covariances.
+
+    GTSAM perturbs on the right as jaxframes does (`T.retract(xi) = T * Pose3.Expmap(xi)`) but
+    orders its twists `(omega, v)`, rotation first: `Sigma_gtsam = P Sigma P^T`, `P` the swap
+    of the two 3x3 halves.
+
+    Args:
+      Sigma: (..., 6, 6) covariances of right perturbations, `(v, omega)` order.
+
+    Returns:
+      (..., 6, 6) covariances in GTSAM's `(omega, v)` order.
+    """
+    (Sigma,) = _checked(Sigma=(Sigma, (6, 6)))
+    return _swap_halves(Sigma)
+
+
+def from_gtsam_pose3_covariance(Sigma_gtsam: ArrayLike) -> jax.Array:
+    """jaxframes' covariances (right perturbation, `(v, omega)` order) of GTSAM `Pose3`
+    covariances (right perturbation, `(omega, v)` order): `P Sigma_gtsam P^T` (inverse of
+    `to_gtsam_pose3_covariance`).
+
+    Args:
+      Sigma_gtsam: (..., 6, 6) covariances in GTSAM's `(omega, v)` order.
+
+    Returns:
+      (..., 6, 6) covariances in the `(v, omega)` order.
+    """
+    (Sigma_gtsam,) = _checked(Sigma_gtsam=(Sigma_gtsam, (6, 6)))
+    return _swap_halves(Sigma_gtsam)
+
+
+def to_colmap_rigid3d_covariance(T: ArrayLike, Sigma: ArrayLike) -> jax.Array:
+    """The covariance COLMAP's `Rigid3d` helpers take (`GetCovarianceForRigid3dInverse`,
+    `GetCovarianceForComposedRigid3d`, `GetCovarianceForRelativeRigid3d`; pycolmap's
+    `get_covariance_for_inverse`, `..._composed_rigid3d`, `..._relative_rigid3d`) of a pose
+    and jaxframes' covariance.
+
+    COLMAP perturbs these on the LEFT, `T_true = exp(xi) T`, with twists `xi = (omega, v)`,
+    rotation first (measured by sampling pycolmap 4.2's helpers, tests/test_uncertain.py;
+    COLMAP's `Rigid3d::Adjoint` is `[[R, 0], [hat(t) R, R]]`, Ad in that order). With
+    `T exp(eps) = exp(Ad(T) eps) T`: `Sigma_colmap = P Ad(T) Sigma Ad(T)^T P^T`, `P` the swap
+    of the two 3x3 halves. (The covariance of `pycolmap.refine_absolute_pose` is of another
+    perturbation, see `pose.covariance`.)
+
+    Args:
+      T: (..., 4, 4) rigid frames, the matrix of COLMAP's `Rigid3d` (`b_from_a` is `T_b_a`).
+      Sigma: (..., 6, 6) covariances of their right perturbations, `(v, omega)` order;
+        leading axes broadcast against `T`.
+
+    Returns:
+      (..., 6, 6) covariances of COLMAP's left perturbations, `(omega, v)` order.
+    """
+    T, Sigma = _checked(T=(T, (4, 4)), Sigma=(Sigma, (6, 6)))
+    return _swap_halves(_to_left(T, Sigma))
+
+
+def from_colmap_rigid3d_covariance(T: ArrayLike, Sigma_colmap: ArrayLike) -> jax.Array:
+    """jaxframes' covariances of poses and COLMAP `Rigid3d` covariances (left perturbation,
+    `(omega, v)` order): `Sigma = Ad(T^-1) P^T Sigma_colmap P Ad(T^-1)^T` (inverse of
+    `to_colmap_rigid3d_covariance`, which describes COLMAP's convention).
+
+    Args:
+      T: (..., 4, 4) rigid frames, the matrix of COLMAP's `Rigid3d`.
+      Sigma_colmap: (..., 6, 6) covariances of COLMAP's left perturbations, `(omega, v)`
+        order; leading axes broadcast against `T`.
+
+    Returns:
+      (..., 6, 6) covariances of right perturbations, `(v, omega)` order.
+    """
+    T, Sigma_colmap = _checked(T=(T, (4, 4)), Sigma_colmap=(Sigma_colmap, (6, 6)))
+    return _from_left(T, _swap_halves(Sigma_colmap))

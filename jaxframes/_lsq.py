@@ -28,7 +28,8 @@ import jax.numpy as jnp
 import numpy as np
 from jax.typing import ArrayLike
 
-from . import _camera, _frames, _se3, _so3, _sparse
+from . import _camera, _frames, _planar, _se3, _so3, _sparse
+from ._groups import GROUPS, KINDS
 from ._jit import _is_tracer
 from ._matrix import matmul
 from ._pose import _RUNNING, LOSSES, _ok, _robust, _status
@@ -48,8 +49,6 @@ __all__ = [
     "solve",
 ]
 
-#: Variable kinds and their tangent dimension (None: the vector's own length).
-KINDS = {"se3": 6, "so3": 3, "euclidean": None}
 LINEAR_SOLVERS = ("auto", "cholesky", "pcg", "schur", "schur_pcg")
 METHODS = ("lm", "dogleg")
 # "auto" factorises while the fronts of the sparse Cholesky factorisation take at most this
@@ -254,6 +253,24 @@ def _prior_linearise(T: jax.Array, Z: jax.Array):
     return e, _se3.right_jacobian_inverse(e)
 
 
+def _se2_between_residual(T_i: jax.Array, T_j: jax.Array, Z: jax.Array) -> jax.Array:
+    # log(Z^-1 T_i^-1 T_j), GTSAM's BetweenFactor<Pose2>, in (v_x, v_y, theta) order.
+    return _planar.se2_local(Z, matmul(_planar.se2_invert(T_i), T_j))
+
+
+def _se2_prior_residual(T: jax.Array, Z: jax.Array) -> jax.Array:
+    return _planar.se2_local(Z, T)
+
+
+# The kind of variable each ready factor's residual reads (checked by `solve`).
+_RESIDUAL_KINDS = {
+    _between_residual: "se3",
+    _prior_residual: "se3",
+    _se2_between_residual: "se2",
+    _se2_prior_residual: "se2",
+}
+
+
 def between(
     variable: str,
     i: ArrayLike,
@@ -264,21 +281,24 @@ def between(
     loss: str = "l2",
     loss_scale: float = 1.0,
 ) -> Factor:
-    """SE(3) between factors: residual `log(Z^-1 T_i^-1 T_j)` (GTSAM's `BetweenFactor<Pose3>`).
+    """Between factors: residual `log(Z^-1 T_i^-1 T_j)` (GTSAM's `BetweenFactor<Pose3>`, or
+    `<Pose2>` for planar measurements).
 
     Args:
-      variable: the name of the SE(3) variable group.
+      variable: the name of the SE(3) variable group, or of an SE(2) one (declared with
+        `solve(..., kinds={variable: "se2"})`) for (m, 3, 3) measurements.
       i, j: (m,) rows of the two poses of each factor.
-      measurements: (m, 4, 4) measured `T_i_j` (pose j in frame i).
-      information: (m, 6, 6) information matrices in `(v, omega)` order, or None.
+      measurements: (m, 4, 4) measured `T_i_j` (pose j in frame i), or (m, 3, 3) planar ones.
+      information: (m, 6, 6) information matrices in `(v, omega)` order ((m, 3, 3) in
+        `(v_x, v_y, theta)` order for planar ones), or None.
       loss, loss_scale: as in `factor`.
 
     Returns:
       The `Factor`.
     """
-    return _se3_factor(
-        _between_residual,
-        _between_linearise,
+    return _pose_factor(
+        (_between_residual, _between_linearise),
+        _se2_between_residual,
         (i, j),
         variable,
         measurements,
@@ -297,21 +317,24 @@ def prior(
     loss: str = "l2",
     loss_scale: float = 1.0,
 ) -> Factor:
-    """SE(3) prior factors: residual `log(Z^-1 T_i)` (GTSAM's `PriorFactor<Pose3>`).
+    """Prior factors: residual `log(Z^-1 T_i)` (GTSAM's `PriorFactor<Pose3>`, or `<Pose2>` for
+    planar measurements).
 
     Args:
-      variable: the name of the SE(3) variable group.
+      variable: the name of the SE(3) variable group, or of an SE(2) one for (m, 3, 3)
+        measurements (see `between`).
       i: (m,) rows of the poses.
-      measurements: (m, 4, 4) the prior poses.
-      information: (m, 6, 6) information matrices in `(v, omega)` order, or None.
+      measurements: (m, 4, 4) the prior poses, or (m, 3, 3) planar ones.
+      information: (m, 6, 6) information matrices in `(v, omega)` order ((m, 3, 3) in
+        `(v_x, v_y, theta)` order for planar ones), or None.
       loss, loss_scale: as in `factor`.
 
     Returns:
       The `Factor`.
     """
-    return _se3_factor(
-        _prior_residual,
-        _prior_linearise,
+    return _pose_factor(
+        (_prior_residual, _prior_linearise),
+        _se2_prior_residual,
         (i,),
         variable,
         measurements,
@@ -321,15 +344,16 @@ def prior(
     )
 
 
-def _se3_factor(residual, linearise, indices, variable, measurements, information, loss, scale):
-    """A factor group of (m, 4, 4) measured poses on one SE(3) variable group."""
+def _pose_factor(spatial, planar, indices, variable, measurements, information, loss, scale):
+    """A factor group of measured poses on one pose group: `spatial` (residual, linearise)
+    for (m, 4, 4) measurements, the `planar` residual (autodiff) for (m, 3, 3) ones."""
     Z = jnp.asarray(measurements)
-    if Z.ndim != 3 or Z.shape[1:] != (4, 4):
-        raise ValueError(f"measurements must have shape (m, 4, 4), got {Z.shape}")
-    variables = (variable,) * len(indices)
+    if Z.ndim != 3 or Z.shape[1:] not in ((4, 4), (3, 3)):
+        raise ValueError(f"measurements must have shape (m, 4, 4) or (m, 3, 3), got {Z.shape}")
+    residual, linearise = spatial if Z.shape[1:] == (4, 4) else (planar, None)
     return factor(
         residual,
-        variables,
+        (variable,) * len(indices),
         indices,
         Z,
         information,
@@ -551,7 +575,22 @@ class _Layout:
         return parts
 
 
-def _kind_of(name: str, value: jax.Array) -> str:
+def _kind_of(name: str, value: jax.Array, declared: str | None) -> str:
+    """The declared kind of group `name` (its shape checked), or the one its shape implies."""
+    if declared is not None:
+        if declared not in KINDS:
+            raise ValueError(
+                f"kinds[{name!r}]: unknown kind {declared!r}; expected one of {tuple(KINDS)}"
+            )
+        expected = (None, None) if declared == "euclidean" else GROUPS[declared].shape
+        if value.ndim != (2 if declared == "euclidean" else 3) or (
+            declared != "euclidean" and value.shape[1:] != expected
+        ):
+            shape = "(n, d)" if declared == "euclidean" else f"(n, {expected[0]}, {expected[1]})"
+            raise ValueError(
+                f"values[{name!r}] of kind {declared!r} must have shape {shape}, got {value.shape}"
+            )
+        return declared
     if value.ndim == 3 and value.shape[1:] == (4, 4):
         return "se3"
     if value.ndim == 3 and value.shape[1:] == (3, 3):
@@ -560,23 +599,20 @@ def _kind_of(name: str, value: jax.Array) -> str:
         return "euclidean"
     raise ValueError(
         f"values[{name!r}] must have shape (n, 4, 4) (SE(3)), (n, 3, 3) (SO(3)) or (n, d) "
-        f"(Euclidean), got {value.shape}"
+        f"(Euclidean), or its kind be given in kinds=, got {value.shape}"
     )
 
 
-def _layout(values: Mapping[str, jax.Array]) -> _Layout:
+def _layout(values: Mapping[str, jax.Array], kinds: tuple[tuple[str, str], ...] = ()) -> _Layout:
     names = tuple(sorted(values))
-    kinds = tuple(_kind_of(n, values[n]) for n in names)
-    dims = tuple(KINDS[k] or values[n].shape[1] for n, k in zip(names, kinds, strict=True))
-    return _Layout(names, kinds, tuple(values[n].shape[0] for n in names), dims)
+    declared = dict(kinds)
+    kinds_ = tuple(_kind_of(n, values[n], declared.get(n)) for n in names)
+    dims = tuple(KINDS[k] or values[n].shape[1] for n, k in zip(names, kinds_, strict=True))
+    return _Layout(names, kinds_, tuple(values[n].shape[0] for n in names), dims)
 
 
 def _retract(kind: str, x: jax.Array, d: jax.Array) -> jax.Array:
-    if kind == "se3":
-        return _se3.retract(x, d)
-    if kind == "so3":
-        return matmul(x, _so3.exp(d))
-    return x + d
+    return x + d if kind == "euclidean" else GROUPS[kind].retract(x, d)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -933,6 +969,7 @@ class _Options:
     pattern: _sparse.Shape | None
     adjoint: _sparse.Shape | None
     eliminate: str | None
+    kinds: tuple[tuple[str, str], ...] = ()  # the declared kinds, (name, kind) pairs
 
 
 @dataclasses.dataclass(frozen=True)
@@ -1155,7 +1192,7 @@ def _iterate(state: _State, factors, layout: _Layout, free, index, options: _Opt
 
 @functools.partial(jax.jit, static_argnames=("options",))
 def _solve(values, factors, fixed, index, options: _Options) -> Result:
-    layout = _layout(values)
+    layout = _layout(values, options.kinds)
     free = _free(layout, fixed, values)
     dtype = free.dtype
     # Shapes of the linearisation, for the loop state (the first iteration evaluates the start).
@@ -1253,7 +1290,7 @@ def _implicit_fwd(optimum, factors, fixed, index, options):
 
 def _implicit_bwd(options: _Options, saved, cotangent):
     optimum, factors, fixed, index = saved
-    layout = _layout(optimum)
+    layout = _layout(optimum, options.kinds)
     free = _free(layout, fixed, optimum)
     zero = jnp.zeros((layout.size,), free.dtype)
     _, pull = jax.vjp(lambda d: _move(layout, optimum, d), zero)
@@ -1444,6 +1481,7 @@ def solve(
     factors: Sequence[Factor],
     *,
     fixed: Mapping[str, ArrayLike] | None = None,
+    kinds: Mapping[str, str] | None = None,
     method: str = "lm",
     linear_solver: str = "auto",
     eliminate: str | None = None,
@@ -1460,9 +1498,13 @@ def solve(
 
     Args:
       values: `{name: array}` initial variables: (n, 4, 4) rigid frames (SE(3), moved by
-        `T @ exp(d)`), (n, 3, 3) rotations (SO(3), `R @ exp(d)`) or (n, d) vectors.
+        `T @ exp(d)`), (n, 3, 3) rotations (SO(3), `R @ exp(d)`) or (n, d) vectors, unless
+        `kinds` says otherwise.
       factors: factor groups (`factor`, `between`, `prior`) reading these variables.
       fixed: `{name: (n,) bool}` variables held constant (default none).
+      kinds: `{name: kind}` for groups whose shape does not say their kind: "se2" (n, 3, 3)
+        planar frames, "so2" (n, 2, 2), "sim3" (n, 4, 4) similarities, or any of "se3", "so3",
+        "euclidean" (`KINDS`); each moves by its right retraction `x @ exp(d)`.
       method: "lm" (Levenberg-Marquardt: Marquardt's damping `damping diag(J^T J)`, adapted
         by the gain ratio; every iteration solves a damped system) or "dogleg" (Powell's
         dogleg trust region in the norm `|diag(J^T J)^(1/2) step|`, starting from the
@@ -1513,7 +1555,11 @@ def solve(
     if not factors:
         raise ValueError("factors must not be empty")
     arrays = {name: jnp.asarray(v) for name, v in values.items()}
-    layout = _layout(arrays)
+    for name in kinds or {}:
+        if name not in arrays:
+            raise ValueError(f"kinds names {name!r}, which is not among values {sorted(arrays)}")
+    declared = tuple(sorted((kinds or {}).items()))
+    layout = _layout(arrays, declared)
     for f in factors:
         for name, i in zip(f.variables, f.indices, strict=True):
             if name not in arrays:
@@ -1535,6 +1581,16 @@ def solve(
                 f"fixed[{name!r}] must be a ({v.shape[0]},) bool array, got {m.dtype}{m.shape}"
             )
         mask[name] = m
+    for f in factors:
+        expected = _RESIDUAL_KINDS.get(f.residual)
+        for name in f.variables:
+            kind = layout.kinds[layout.names.index(name)]
+            if expected is not None and kind != expected:
+                hint = f"; declare it with kinds={{{name!r}: 'se2'}}" if expected == "se2" else ""
+                raise ValueError(
+                    f"a {expected.upper()} between or prior factor reads {name!r}, whose kind is "
+                    f"{kind!r}{hint}"
+                )
     _check_read(factors, mask)
     _check_anchored(factors, mask, layout)
     schur = ("schur", "schur_pcg")
@@ -1574,6 +1630,7 @@ def solve(
         pattern=pattern.shape if pattern is not None and linear_solver == "cholesky" else None,
         adjoint=None if pattern is None else pattern.shape,
         eliminate=eliminate,
+        kinds=declared,
     )
     index = None if pattern is None else pattern.index
     factors = tuple(factors)

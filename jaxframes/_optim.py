@@ -21,8 +21,8 @@ import jax.numpy as jnp
 import optax
 from jax.typing import ArrayLike
 
-from . import _planar, _se3, _sim3, _so3
 from ._frames import _frame_arg
+from ._groups import GROUPS, KINDS
 from ._validation import as_float_arrays, check_trailing_shape
 
 __all__ = [
@@ -37,16 +37,6 @@ __all__ = [
     "se3_optimizer",
 ]
 
-# kind -> (trailing shape of an element, tangent dimension, right retraction).
-_GROUPS: dict[str, tuple[tuple[int, int], int, Callable]] = {
-    "se3": ((4, 4), 6, _se3.retract),
-    "so3": ((3, 3), 3, _so3.retract),
-    "sim3": ((4, 4), 7, _sim3.retract),
-    "se2": ((3, 3), 3, _planar.se2_retract),
-    "so2": ((2, 2), 1, _planar.so2_retract),
-}
-KINDS = (*_GROUPS, "euclidean")
-
 
 def _leaf_map(fn: Callable, kinds: Any, *trees: Any) -> Any:
     """Applies `fn(kind, path, *leaves)` to every leaf of `trees`, `kinds` being a prefix of
@@ -54,7 +44,7 @@ def _leaf_map(fn: Callable, kinds: Any, *trees: Any) -> Any:
 
     def per_kind(prefix, kind, *subtrees):
         if kind not in KINDS:
-            raise ValueError(f"kinds: unknown kind {kind!r}; expected one of {KINDS}")
+            raise ValueError(f"kinds: unknown kind {kind!r}; expected one of {tuple(KINDS)}")
         return jax.tree_util.tree_map_with_path(
             lambda path, *leaves: fn(kind, prefix + path, *leaves), *subtrees
         )
@@ -66,7 +56,7 @@ def _element(kind: str, path, x: Any) -> jax.Array:
     """A leaf checked against its kind's trailing shape; the error names its path."""
     (x,) = as_float_arrays(params=x)
     if kind != "euclidean":
-        shape = _GROUPS[kind][0]
+        shape = GROUPS[kind].shape
         if x.shape[-2:] != shape:
             raise ValueError(
                 f"params{jax.tree_util.keystr(path)} is of kind {kind!r} and must have shape "
@@ -91,7 +81,7 @@ def zero_tangents(params: Any, kinds: Any) -> Any:
         x = _element(kind, path, x)
         if kind == "euclidean":
             return jnp.zeros_like(x)
-        return jnp.zeros(x.shape[:-2] + (_GROUPS[kind][1],), dtype=x.dtype)
+        return jnp.zeros(x.shape[:-2] + (GROUPS[kind].dim,), dtype=x.dtype)
 
     return _leaf_map(zero, kinds, params)
 
@@ -111,7 +101,7 @@ def retract(params: Any, deltas: Any, kinds: Any) -> Any:
 
     def move(kind, path, x, delta):
         x = _element(kind, path, x)
-        return x + delta if kind == "euclidean" else _GROUPS[kind][2](x, delta)
+        return x + delta if kind == "euclidean" else GROUPS[kind].retract(x, delta)
 
     return _leaf_map(move, kinds, params, deltas)
 

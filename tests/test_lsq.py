@@ -465,3 +465,92 @@ def test_pose_graph_optimum_equals_gtsam(name, method, solver):
         ours.insert(k, gtsam.Pose3(T))
     assert graph.error(ours) == pytest.approx(best, rel=1e-9)
     assert float(result.cost) == pytest.approx(graph.error(ours), rel=1e-12)
+
+
+@pytest.mark.parametrize("name", ["w100.graph", "pose2example.txt"])
+def test_planar_pose_graph_optimum_equals_gtsam(name):
+    """SE(2) variables (`kinds={"poses": "se2"}`) and planar between factors on GTSAM's 2D
+    files, read by `io`: GTSAM's `graph.error` of our poses within 1e-9 relative of its
+    Levenberg-Marquardt optimum, and our cost equals it."""
+    gtsam = pytest.importorskip("gtsam")
+    path = gtsam.findExampleDataFile(name)
+    if name.endswith(".graph"):
+        g = jf.io.read_toro2d(path)
+        graph, initial = gtsam.load2D(path, noiseFormat=gtsam.NoiseFormat.NoiseFormatTORO)
+    else:
+        g = jf.io.read_g2o(path)
+        graph, initial = gtsam.readG2o(path, False)
+    prior_info = 1e6 * np.eye(3)
+    key = int(g.ids[0])
+    graph.add(
+        gtsam.PriorFactorPose2(
+            key, initial.atPose2(key), gtsam.noiseModel.Gaussian.Information(prior_info)
+        )
+    )
+    params = gtsam.LevenbergMarquardtParams()
+    params.setRelativeErrorTol(1e-14)
+    params.setAbsoluteErrorTol(1e-14)
+    params.setMaxIterations(500)
+    best = graph.error(gtsam.LevenbergMarquardtOptimizer(graph, initial, params).optimize())
+    factors = [
+        lsq.between("poses", g.edges[:, 0], g.edges[:, 1], g.measurements, g.information),
+        lsq.prior("poses", np.array([0]), g.poses[:1], prior_info[None]),
+    ]
+    result = lsq.solve({"poses": g.poses}, factors, kinds={"poses": "se2"})
+    assert bool(result.ok), int(result.status)
+    ours = gtsam.Values()
+    for k, T in zip(g.ids, np.asarray(result.values["poses"]), strict=True):
+        ours.insert(int(k), gtsam.Pose2(T[0, 2], T[1, 2], np.arctan2(T[1, 0], T[0, 0])))
+    assert graph.error(ours) == pytest.approx(best, rel=1e-9)
+    assert float(result.cost) == pytest.approx(graph.error(ours), rel=1e-12)
+
+
+def test_sim3_variables_with_a_user_factor_equal_umeyama():
+    """A Sim(3) variable (`kinds={"S": "sim3"}`) fitted to point pairs by a user factor lands
+    on the closed-form similarity of `pose.align(..., with_scale=True)`."""
+    rng = np.random.default_rng(11)
+    src = rng.normal(size=(40, 3))
+    S_true = np.asarray(jf.sim3.exp(np.array([1.0, -2.0, 0.5, 0.4, -0.3, 0.8, np.log(2.5)])))
+    dst = np.asarray(jf.apply(S_true, src)) + 0.01 * rng.normal(size=src.shape)
+
+    def residual(S, pair):
+        return jf.apply(S, pair[:3]) - pair[3:]
+
+    f = lsq.factor(residual, ("S",), (np.zeros(40, np.int64),), np.hstack([src, dst]))
+    result = lsq.solve({"S": np.eye(4)[None]}, [f], kinds={"S": "sim3"})
+    assert bool(result.ok), int(result.status)
+    expected, _ = jf.pose.align(src, dst, with_scale=True)
+    np.testing.assert_allclose(np.asarray(result.values["S"][0]), np.asarray(expected), atol=1e-9)
+
+
+def test_declared_kinds_are_checked():
+    rng = np.random.default_rng(12)
+    poses = np.asarray(jf.se2.exp(rng.normal(size=(3, 3))))
+    Z = np.linalg.inv(poses[:-1]) @ poses[1:]
+    factors = [
+        lsq.between("poses", np.arange(2), np.arange(1, 3), Z),
+        lsq.prior("poses", np.array([0]), poses[:1]),
+    ]
+    # (n, 3, 3) reads as SO(3) unless declared: the planar factors refuse it.
+    with pytest.raises(
+        ValueError,
+        match=r"SE2 between or prior factor reads 'poses', whose kind "
+        r"is 'so3'; declare it with kinds=\{'poses': 'se2'\}",
+    ):
+        lsq.solve({"poses": poses}, factors)
+    with pytest.raises(ValueError, match="unknown kind 'se4'"):
+        lsq.solve({"poses": poses}, factors, kinds={"poses": "se4"})
+    with pytest.raises(
+        ValueError,
+        match=r"values\['poses'\] of kind 'sim3' must have shape "
+        r"\(n, 4, 4\), got \(3, 3, 3\)",
+    ):
+        lsq.solve({"poses": poses}, factors, kinds={"poses": "sim3"})
+    with pytest.raises(ValueError, match="kinds names 'other'"):
+        lsq.solve({"poses": poses}, factors, kinds={"other": "se2"})
+    with pytest.raises(
+        ValueError, match=r"measurements must have shape \(m, 4, 4\) or \(m, 3, 3\)"
+    ):
+        lsq.between("poses", np.arange(2), np.arange(1, 3), np.zeros((2, 2, 2)))
+    result = lsq.solve({"poses": poses}, factors, kinds={"poses": "se2"})
+    np.testing.assert_allclose(np.asarray(result.values["poses"]), poses, atol=1e-12)
