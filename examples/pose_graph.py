@@ -17,7 +17,8 @@ closures between poses one turn apart. Then it
      optimum is a stationary point (its largest gradient entry below 1e-6 (1 + cost)),
   5. with `--gtsam`, optimises the same graph with GTSAM's Levenberg-Marquardt (the first pose
      held by `NonlinearEqualityPose2` / `Pose3`) and prints both optima's costs, as GTSAM's
-     `graph.error` evaluates them, and their relative difference,
+     `graph.error` evaluates them, and their relative difference (the exit status is 1 above
+     1e-6),
   6. writes a plot of the positions before and after (`--plot`, needs matplotlib).
 
     python examples/pose_graph.py
@@ -157,11 +158,13 @@ def main(argv: list[str] | None = None) -> int:
     # At the optimum the gradient vanishes, relative to the cost's own scale.
     stationary = float(result.gradient_norm) <= 1e-6 * (1 + float(result.cost))
     print(f"largest gradient entry {float(result.gradient_norm):.3g}: stationary {stationary}")
+    equal = True
     if args.gtsam and have_data:
         theirs, ours = gtsam_costs(graph, np.asarray(start), np.asarray(result.values["poses"]))
+        equal = abs(ours - theirs) <= 1e-6 * theirs
         print(
             f"GTSAM's graph.error: its optimum {theirs:.10g}, ours {ours:.10g} "
-            f"(relative difference {(ours - theirs) / theirs:.2g})"
+            f"(relative difference {(ours - theirs) / theirs:.2g}; within 1e-6: {equal})"
         )
     if args.plot:
         import matplotlib
@@ -184,7 +187,7 @@ def main(argv: list[str] | None = None) -> int:
         figure.tight_layout()
         figure.savefig(args.plot, dpi=120)
         print(f"plot: {args.plot}")
-    return 0 if bool(result.ok) and stationary else 1
+    return 0 if bool(result.ok) and stationary and equal else 1
 
 
 if __name__ == "__main__":
