@@ -25,10 +25,11 @@ from jax.typing import ArrayLike
 
 from ._frames import _assemble, apply
 from ._matrix import cross, dot
-from ._numerics import eps
+from ._numerics import eps, horner
 from ._validation import HostOrDeviceArray, align_batch, as_float_arrays, check_trailing_shape
 
 __all__ = [
+    "DISTORTION_MODELS",
     "intrinsics",
     "project",
     "unproject",
@@ -70,11 +71,36 @@ def _intrinsics_arg(K: jax.Array) -> None:
     check_trailing_shape(K, "K", (3, 3))
 
 
-def _distortion_arg(distortion: HostOrDeviceArray) -> None:
-    if distortion.ndim < 1 or distortion.shape[-1] not in (4, 5, 8):
+#: The lens models of `distortion_model=` and their numbers of coefficients (COLMAP's names in
+#: brackets; CONVENTIONS.md, "Cameras"):
+#: "opencv": OpenCV's `(k1, k2, p1, p2[, k3[, k4, k5, k6]])` (SIMPLE_RADIAL, RADIAL, OPENCV,
+#:   FULL_OPENCV); "fisheye": Kannala-Brandt `(k1, k2, k3, k4)`, OpenCV's `cv2.fisheye`
+#:   (OPENCV_FISHEYE; SIMPLE_RADIAL_FISHEYE and RADIAL_FISHEYE with the others zero); "fov":
+#:   Devernay and Faugeras' field-of-view model `(omega,)` (FOV).
+DISTORTION_MODELS = {"opencv": (4, 5, 8), "fisheye": (4,), "fov": (1,)}
+
+_MODEL_COEFFICIENTS = {
+    "opencv": "OpenCV's k1, k2, p1, p2[, k3[, k4, k5, k6]]",
+    "fisheye": "Kannala-Brandt k1, k2, k3, k4",
+    "fov": "the field of view omega",
+}
+
+
+def _model_arg(model: str) -> None:
+    if model not in DISTORTION_MODELS:
         raise ValueError(
-            "distortion must have shape (..., 4), (..., 5) or (..., 8) (OpenCV's k1, k2, p1, p2"
-            f"[, k3[, k4, k5, k6]]), got {tuple(distortion.shape)}"
+            f"distortion_model must be one of {tuple(DISTORTION_MODELS)}, got {model!r}"
+        )
+
+
+def _distortion_arg(distortion: HostOrDeviceArray, model: str = "opencv") -> None:
+    _model_arg(model)
+    sizes = DISTORTION_MODELS[model]
+    if distortion.ndim < 1 or distortion.shape[-1] not in sizes:
+        shapes = " or ".join(f"(..., {n})" for n in sizes)
+        raise ValueError(
+            f"distortion of the {model!r} model must have shape {shapes} "
+            f"({_MODEL_COEFFICIENTS[model]}), got {tuple(distortion.shape)}"
         )
 
 
@@ -86,38 +112,83 @@ def _padded_coefficients(distortion: jax.Array) -> list[jax.Array]:
     return coefficients + [zero] * (8 - n)
 
 
-def distort(xy: ArrayLike, distortion: ArrayLike) -> jax.Array:
-    """Applies OpenCV's lens distortion to normalised image coordinates.
+def distort(xy: ArrayLike, distortion: ArrayLike, *, distortion_model: str = "opencv") -> jax.Array:
+    """Applies a lens model's distortion to normalised image coordinates.
 
     Args:
       xy: (..., 2) normalised coordinates `(X / Z, Y / Z)` in the camera frame.
-      distortion: (..., 4), (..., 5) or (..., 8) OpenCV coefficients
-        `(k1, k2, p1, p2[, k3[, k4, k5, k6]])`; leading axes broadcast against `xy`.
+      distortion: the model's coefficients (`DISTORTION_MODELS`): OpenCV's (..., 4), (..., 5)
+        or (..., 8) `(k1, k2, p1, p2[, k3[, k4, k5, k6]])` by default; leading axes broadcast
+        against `xy`.
+      distortion_model: "opencv", "fisheye" (Kannala-Brandt) or "fov".
 
     Returns:
       (..., 2) distorted normalised coordinates.
     """
     xy, distortion = as_float_arrays(xy=xy, distortion=distortion)
     check_trailing_shape(xy, "xy", (2,))
-    _distortion_arg(distortion)
+    _distortion_arg(distortion, distortion_model)
     xy, distortion = align_batch((xy, 1, "xy"), (distortion, 1, "distortion"))
-    return _distort(xy, distortion)
+    return _distort(xy, distortion, distortion_model)
 
 
-def _distort(xy: jax.Array, distortion: jax.Array) -> jax.Array:
-    return _distort_with_jacobian(xy, distortion)[0]
+def _distort(xy: jax.Array, distortion: jax.Array, model: str = "opencv") -> jax.Array:
+    return _distort_with_jacobian(xy, distortion, model)[0]
 
 
-def _distort_with_jacobian(xy: jax.Array, distortion: jax.Array):
+def _atan_ratio(w: jax.Array) -> jax.Array:
+    """`atan(sqrt(w)) / sqrt(w)` for `w >= 0`, its series `1 - w/3 + w^2/5 - w^3/7` below
+    `sqrt(eps)` (double where: exact values and gradients at 0)."""
+    small = w < eps(w.dtype) ** 0.5
+    r = jnp.sqrt(jnp.where(small, 1.0, w))
+    return jnp.where(small, horner(w, (1.0, -1 / 3, 1 / 5, -1 / 7)), jnp.arctan(r) / r)
+
+
+def _tan_half_ratio(omega: jax.Array) -> jax.Array:
+    """`2 tan(omega / 2) / omega`, its series `1 + w/12 + w^2/120 + 17 w^3/20160` (w =
+    omega^2) below `sqrt(eps)`."""
+    w = omega * omega
+    small = w < eps(w.dtype) ** 0.5
+    safe = jnp.where(small, 1.0, omega)
+    series = horner(w, (1.0, 1 / 12, 1 / 120, 17 / 20160))
+    return jnp.where(small, series, 2 * jnp.tan(0.5 * safe) / safe)
+
+
+def _radial_factor(model: str, u: jax.Array, c: list[jax.Array]) -> jax.Array:
+    """`f(u)` with `xy_d = f(|xy|^2) xy` for the radially symmetric models, `u = |xy|^2`:
+    fisheye `theta_d / r` with `theta = atan(r)`, `theta_d = theta (1 + k1 theta^2 + ... + k4
+    theta^8)` (Kannala and Brandt 2006; OpenCV's `cv::fisheye`); fov `atan(2 r tan(omega / 2))
+    / (omega r)` (Devernay and Faugeras 2001; COLMAP's FOV)."""
+    if model == "fisheye":
+        a = _atan_ratio(u)  # theta / r
+        theta_sq = a * a * u
+        k1, k2, k3, k4 = c
+        return a * (1 + theta_sq * (k1 + theta_sq * (k2 + theta_sq * (k3 + theta_sq * k4))))
+    (omega,) = c
+    ratio = _tan_half_ratio(omega)  # 2 tan(omega / 2) / omega
+    return _atan_ratio(u * (omega * ratio) ** 2) * ratio
+
+
+def _distort_with_jacobian(xy: jax.Array, distortion: jax.Array, model: str = "opencv"):
     """Distorted coordinates and the entries `(j_xx, j_xy, j_yy)` of their 2x2 Jacobian.
+
+    For the radially symmetric models `xy_d = f(u) xy`, `u = |xy|^2`, the Jacobian `f I + 2
+    f'(u) xy xy^T` is symmetric; `f'` comes by forward-mode autodiff of `_radial_factor`.
 
     The Jacobian of OpenCV's model is symmetric (`d x_d / d y == d y_d / d x`):
     `j_xx = rad + 2 x^2 rad' + 2 p1 y + 6 p2 x`, `j_xy = 2 x y rad' + 2 p1 x + 2 p2 y`,
     `j_yy = rad + 2 y^2 rad' + 6 p1 y + 2 p2 x`, with `rad'` the derivative of the radial
     factor with respect to `r2`. Entries have a trailing unit axis.
     """
-    k1, k2, p1, p2, k3, k4, k5, k6 = _padded_coefficients(distortion)
     x, y = xy[..., 0:1], xy[..., 1:2]
+    if model != "opencv":
+        coefficients = [distortion[..., i : i + 1] for i in range(distortion.shape[-1])]
+        u = x * x + y * y
+        f, df = jax.jvp(lambda u: _radial_factor(model, u, coefficients), (u,), (jnp.ones_like(u),))
+        g = 2 * df
+        jacobian = (f + g * x * x, g * x * y, f + g * y * y)
+        return jnp.concatenate([f * x, f * y], axis=-1), jacobian
+    k1, k2, p1, p2, k3, k4, k5, k6 = _padded_coefficients(distortion)
     r2 = x * x + y * y
     numerator = 1 + r2 * (k1 + r2 * (k2 + r2 * k3))
     denominator = 1 + r2 * (k4 + r2 * (k5 + r2 * k6))
@@ -133,7 +204,13 @@ def _distort_with_jacobian(xy: jax.Array, distortion: jax.Array):
     return jnp.concatenate([xd, yd], axis=-1), (j_xx, j_xy, j_yy)
 
 
-def undistort(xy_distorted: ArrayLike, distortion: ArrayLike, *, iterations: int = 20) -> jax.Array:
+def undistort(
+    xy_distorted: ArrayLike,
+    distortion: ArrayLike,
+    *,
+    iterations: int = 20,
+    distortion_model: str = "opencv",
+) -> jax.Array:
     """Inverts `distort` by a fixed number of Newton steps (differentiable, jit-friendly).
 
     Starts from the distorted coordinates and takes `iterations` Newton steps on
@@ -146,26 +223,29 @@ def undistort(xy_distorted: ArrayLike, distortion: ArrayLike, *, iterations: int
 
     Args:
       xy_distorted: (..., 2) distorted normalised coordinates (`K^-1` applied to pixels).
-      distortion: (..., 4), (..., 5) or (..., 8) OpenCV coefficients; leading axes broadcast.
+      distortion: the model's coefficients (see `distort`); leading axes broadcast.
       iterations: number of Newton steps.
+      distortion_model: "opencv", "fisheye" or "fov" (see `distort`).
 
     Returns:
       (..., 2) undistorted normalised coordinates.
     """
     xy_distorted, distortion = as_float_arrays(xy_distorted=xy_distorted, distortion=distortion)
     check_trailing_shape(xy_distorted, "xy_distorted", (2,))
-    _distortion_arg(distortion)
+    _distortion_arg(distortion, distortion_model)
     xy_distorted, distortion = align_batch(
         (xy_distorted, 1, "xy_distorted"), (distortion, 1, "distortion")
     )
-    return _undistort(xy_distorted, distortion, iterations)
+    return _undistort(xy_distorted, distortion, iterations, distortion_model)
 
 
-def _undistort(target: jax.Array, distortion: jax.Array, iterations: int) -> jax.Array:
+def _undistort(
+    target: jax.Array, distortion: jax.Array, iterations: int, model: str = "opencv"
+) -> jax.Array:
     shape = jnp.broadcast_shapes(target.shape, distortion.shape[:-1] + (2,))
     target = jnp.broadcast_to(target, shape)
     coefficients = jnp.broadcast_to(distortion, shape[:-1] + distortion.shape[-1:])
-    return _newton_undistort(target, coefficients, iterations)
+    return _newton_undistort(target, coefficients, iterations, model)
 
 
 def _solve_symmetric_2x2(jacobian, r: jax.Array) -> jax.Array:
@@ -176,27 +256,29 @@ def _solve_symmetric_2x2(jacobian, r: jax.Array) -> jax.Array:
     return jnp.concatenate([j_yy * r_x - j_xy * r_y, j_xx * r_y - j_xy * r_x], axis=-1) / det
 
 
-@functools.partial(jax.custom_jvp, nondiff_argnums=(2,))
-def _newton_undistort(target: jax.Array, coefficients: jax.Array, iterations: int) -> jax.Array:
+@functools.partial(jax.custom_jvp, nondiff_argnums=(2, 3))
+def _newton_undistort(
+    target: jax.Array, coefficients: jax.Array, iterations: int, model: str
+) -> jax.Array:
     """Newton's method on `distort(xy) = target` (arguments of one batch shape)."""
     xy = target
     for _ in range(iterations):
-        distorted, jacobian = _distort_with_jacobian(xy, coefficients)
+        distorted, jacobian = _distort_with_jacobian(xy, coefficients, model)
         xy = xy - _solve_symmetric_2x2(jacobian, distorted - target)
     return xy
 
 
 @_newton_undistort.defjvp
-def _newton_undistort_jvp(iterations, primals, tangents):
+def _newton_undistort_jvp(iterations, model, primals, tangents):
     # Implicit differentiation of distort(xy, c) = target at the solution:
     # J d xy + (d distort / d c) dc = d target. Differentiating through the unrolled Newton
     # steps gives the same values at convergence but compiles far slower (benchmarks/NOTES.md,
     # "camera").
     target, coefficients = primals
     d_target, d_coefficients = tangents
-    xy = _newton_undistort(target, coefficients, iterations)
-    _, jacobian = _distort_with_jacobian(xy, coefficients)
-    _, d_distorted = jax.jvp(lambda c: _distort(xy, c), (coefficients,), (d_coefficients,))
+    xy = _newton_undistort(target, coefficients, iterations, model)
+    _, jacobian = _distort_with_jacobian(xy, coefficients, model)
+    _, d_distorted = jax.jvp(lambda c: _distort(xy, c, model), (coefficients,), (d_coefficients,))
     return xy, _solve_symmetric_2x2(jacobian, d_target - d_distorted)
 
 
@@ -237,7 +319,11 @@ def _pixels_from_normalized(K: jax.Array, xy: jax.Array) -> jax.Array:
 
 
 def project(
-    K: ArrayLike, points_cam: ArrayLike, *, distortion: ArrayLike | None = None
+    K: ArrayLike,
+    points_cam: ArrayLike,
+    *,
+    distortion: ArrayLike | None = None,
+    distortion_model: str = "opencv",
 ) -> jax.Array:
     """Projects camera-frame points to pixels, as `cv2.projectPoints` with zero extrinsics.
 
@@ -248,35 +334,45 @@ def project(
     Args:
       K: (..., 3, 3) intrinsic matrices, pixels.
       points_cam: (..., 3) points in the camera frame (OpenCV: x right, y down, z forward).
-      distortion: optional (..., 4), (..., 5) or (..., 8) OpenCV coefficients.
-        Leading axes of all arguments broadcast.
+      distortion: optional coefficients of `distortion_model` (see `distort`): OpenCV's
+        (..., 4), (..., 5) or (..., 8) by default. Leading axes of all arguments broadcast.
+      distortion_model: "opencv", "fisheye" (Kannala-Brandt) or "fov".
 
     Returns:
       (..., 2) pixel coordinates `(u, v)`.
     """
-    K, points_cam, distortion = _with_optional_distortion(distortion, K=K, points_cam=points_cam)
+    K, points_cam, distortion = _with_optional_distortion(
+        distortion, distortion_model, K=K, points_cam=points_cam
+    )
     _intrinsics_arg(K)
     check_trailing_shape(points_cam, "points_cam", (3,))
     pairs = [(K, 2, "K"), (points_cam, 1, "points_cam")]
     if distortion is not None:
         pairs.append((distortion, 1, "distortion"))
     K, points_cam, *rest = align_batch(*pairs)
-    return _project(K, points_cam, rest[0] if rest else None)
+    return _project(K, points_cam, rest[0] if rest else None, distortion_model)
 
 
-def _project(K: jax.Array, p: jax.Array, distortion: jax.Array | None) -> jax.Array:
+def _project(
+    K: jax.Array, p: jax.Array, distortion: jax.Array | None, model: str = "opencv"
+) -> jax.Array:
     """`project` after argument checks; NaN pixels for points not in front of the camera."""
     valid = _in_front(p)
     z = jnp.where(valid, p[..., 2], 1.0)
     xy = p[..., :2] / z[..., None]
     if distortion is not None:
-        xy = _distort(xy, distortion)
+        xy = _distort(xy, distortion, model)
     pixels = _pixels_from_normalized(K, xy)
     return jnp.where(valid[..., None], pixels, jnp.nan)
 
 
 def unproject(
-    K: ArrayLike, pixels: ArrayLike, depth: ArrayLike, *, distortion: ArrayLike | None = None
+    K: ArrayLike,
+    pixels: ArrayLike,
+    depth: ArrayLike,
+    *,
+    distortion: ArrayLike | None = None,
+    distortion_model: str = "opencv",
 ) -> jax.Array:
     """Camera-frame points at a given depth behind each pixel: the inverse of `project`.
 
@@ -284,21 +380,22 @@ def unproject(
       K: (..., 3, 3) intrinsic matrices, pixels.
       pixels: (..., 2) pixel coordinates `(u, v)`.
       depth: (...) depth `Z` along the optical axis (not the distance along the ray).
-      distortion: optional OpenCV coefficients; distortion is removed with `undistort`.
-        Leading axes of all arguments broadcast.
+      distortion: optional coefficients of `distortion_model`; distortion is removed with
+        `undistort`. Leading axes of all arguments broadcast.
+      distortion_model: "opencv", "fisheye" or "fov" (see `distort`).
 
     Returns:
       (..., 3) points `(x Z, y Z, Z)` in the camera frame.
     """
     K, pixels, depth, distortion = _with_optional_distortion(
-        distortion, K=K, pixels=pixels, depth=depth
+        distortion, distortion_model, K=K, pixels=pixels, depth=depth
     )
     _intrinsics_arg(K)
     check_trailing_shape(pixels, "pixels", (2,))
     K, pixels, depth = align_batch((K, 2, "K"), (pixels, 1, "pixels"), (depth, 0, "depth"))
     xy = _normalized_from_pixels(K, pixels)
     if distortion is not None:
-        xy = undistort(xy, distortion)
+        xy = undistort(xy, distortion, distortion_model=distortion_model)
     ones = jnp.ones_like(xy[..., :1])
     return jnp.concatenate([xy, ones], axis=-1) * depth[..., None]
 
@@ -387,6 +484,7 @@ def reprojection_residuals(
     pixels: ArrayLike,
     *,
     distortion: ArrayLike | None = None,
+    distortion_model: str = "opencv",
 ) -> tuple[jax.Array, jax.Array]:
     """Reprojection residuals `project(K, T_cam_world p) - pixels`, and which are valid.
 
@@ -395,15 +493,21 @@ def reprojection_residuals(
       T_cam_world: (..., 4, 4) world-to-camera frames (OpenCV extrinsics).
       points_world: (..., N, 3) points in world coordinates.
       pixels: (..., N, 2) observed pixels.
-      distortion: optional OpenCV coefficients (..., 4 | 5 | 8).
-        Leading axes broadcast; `K`, `T_cam_world` and `distortion` are per camera.
+      distortion: optional coefficients of `distortion_model` (OpenCV's (..., 4 | 5 | 8) by
+        default). Leading axes broadcast; `K`, `T_cam_world` and `distortion` are per camera.
+      distortion_model: "opencv", "fisheye" or "fov" (see `distort`).
 
     Returns:
       `(residuals, valid)`: (..., N, 2) residuals in pixels (NaN where the point is behind the
       camera) and (..., N) booleans, true where the point is in front of the camera.
     """
     K, T_cam_world, points_world, pixels, distortion = _with_optional_distortion(
-        distortion, K=K, T_cam_world=T_cam_world, points_world=points_world, pixels=pixels
+        distortion,
+        distortion_model,
+        K=K,
+        T_cam_world=T_cam_world,
+        points_world=points_world,
+        pixels=pixels,
     )
     _intrinsics_arg(K)
     check_trailing_shape(T_cam_world, "T_cam_world", (4, 4))
@@ -419,14 +523,16 @@ def reprojection_residuals(
     if distortion is not None:
         pairs.append((distortion[..., None, :], 1, "distortion"))
     K, points_cam, pixels, *rest = align_batch(*pairs)
-    residuals = _project(K, points_cam, rest[0] if rest else None) - pixels
+    residuals = _project(K, points_cam, rest[0] if rest else None, distortion_model) - pixels
     return residuals, _in_front(points_cam)
 
 
-def _with_optional_distortion(distortion, **named):
-    """`as_float_arrays` over the named arguments and `distortion` (None stays None), checked."""
+def _with_optional_distortion(distortion, model: str, **named):
+    """`as_float_arrays` over the named arguments and `distortion` (None stays None), checked
+    against `model`."""
     if distortion is None:
+        _model_arg(model)
         return (*as_float_arrays(**named), None)
     *arrays, distortion = as_float_arrays(**named, distortion=distortion)
-    _distortion_arg(distortion)
+    _distortion_arg(distortion, model)
     return (*arrays, distortion)

@@ -21,7 +21,7 @@ import numpy as np
 from jax.typing import ArrayLike
 
 from . import _host, _quaternion, _so3
-from ._camera import opencv_to_opengl, opengl_to_opencv
+from ._camera import _distortion_arg, opencv_to_opengl, opengl_to_opencv
 from ._frames import _assemble, _broadcast_matrix_vector, _frame_arg
 from ._uncertain import _checked, _from_left, _to_left
 from ._validation import align_batch, as_float_arrays, check_trailing_shape, common_float_dtype
@@ -112,7 +112,8 @@ def to_colmap_qvec_tvec(T_cam_world: ArrayLike) -> tuple[jax.Array, jax.Array]:
 
 # COLMAP's models that are OpenCV's pinhole model with OpenCV's distortion (their parameters
 # are in `io._COLMAP_MODEL_PARAMS`), and OpenCV's order of the coefficients; SIMPLE_RADIAL's
-# `k` is `k1`.
+# `k` is `k1`. The fisheye models and FOV map to the other distortion models of
+# `camera.DISTORTION_MODELS` (SIMPLE_RADIAL_FISHEYE's `k` is `k1`, absent ones are zero).
 _COLMAP_OPENCV_MODELS = (
     "SIMPLE_PINHOLE",
     "PINHOLE",
@@ -122,19 +123,34 @@ _COLMAP_OPENCV_MODELS = (
     "FULL_OPENCV",
 )
 _OPENCV_COEFFICIENTS = ("k1", "k2", "p1", "p2", "k3", "k4", "k5", "k6")
+_COLMAP_DISTORTION_MODELS = {
+    **{model: "opencv" for model in _COLMAP_OPENCV_MODELS},
+    "OPENCV_FISHEYE": "fisheye",
+    "SIMPLE_RADIAL_FISHEYE": "fisheye",
+    "RADIAL_FISHEYE": "fisheye",
+    "FOV": "fov",
+}
+_COEFFICIENT_NAMES = {
+    "opencv": _OPENCV_COEFFICIENTS,
+    "fisheye": ("k1", "k2", "k3", "k4"),
+    "fov": ("omega",),
+}
 
 
 def from_colmap_camera(
     camera: ColmapCamera, dtype: Any = np.float64
-) -> tuple[np.ndarray, np.ndarray | None]:
-    """OpenCV's `K` and distortion coefficients of a COLMAP camera (`io.read_colmap_cameras`).
+) -> tuple[np.ndarray, np.ndarray | None, str]:
+    """`K`, the distortion coefficients and the distortion model of a COLMAP camera
+    (`io.read_colmap_cameras`), for `camera.project(..., distortion=, distortion_model=)`.
 
     COLMAP puts the centre of the top-left pixel at (0.5, 0.5), OpenCV (and jaxframes) at
     (0, 0), so the principal point moves by half a pixel: `cx = cx_colmap - 0.5`. Supported
-    are the models with OpenCV's distortion: SIMPLE_PINHOLE, PINHOLE, SIMPLE_RADIAL, RADIAL
-    (`k1[, k2]`), OPENCV (`k1, k2, p1, p2`) and FULL_OPENCV (`k1, k2, p1, p2, k3, k4, k5, k6`).
-    Computed on the host in float64 (exact for principal points in [1, 2**51) pixels, so
-    `to_colmap_camera` gives the parameters back bit for bit).
+    are the models with OpenCV's distortion ("opencv"): SIMPLE_PINHOLE, PINHOLE,
+    SIMPLE_RADIAL, RADIAL (`k1[, k2]`), OPENCV (`k1, k2, p1, p2`) and FULL_OPENCV (`k1, k2, p1,
+    p2, k3, k4, k5, k6`); the Kannala-Brandt fisheye ("fisheye", `k1, k2, k3, k4`):
+    OPENCV_FISHEYE, SIMPLE_RADIAL_FISHEYE and RADIAL_FISHEYE (the absent coefficients zero);
+    and FOV ("fov", `omega`). Computed on the host in float64 (exact for principal points in
+    [1, 2**51) pixels, so `to_colmap_camera` gives the parameters back bit for bit).
 
     Args:
       camera: a `jaxframes.io.ColmapCamera`.
@@ -142,17 +158,18 @@ def from_colmap_camera(
         says); pass the arrays to jaxframes' camera functions as they are.
 
     Returns:
-      `(K, distortion)`: (3, 3) intrinsics and OpenCV's (4,) or (8,) coefficients, or None for
-      the pinhole models, as NumPy arrays.
+      `(K, distortion, distortion_model)`: (3, 3) intrinsics, the coefficients ((4,) or (8,)
+      OpenCV ones, (4,) fisheye ones, (1,) for FOV) or None for the pinhole models, as NumPy
+      arrays, and the `camera.DISTORTION_MODELS` name.
 
     Raises:
-      ValueError: for the fisheye, FOV and thin-prism models (not OpenCV's model), or
-        parameters that do not match the model.
+      ValueError: for the thin-prism models (not yet supported), or parameters that do not
+        match the model.
     """
-    if camera.model not in _COLMAP_OPENCV_MODELS:
+    if camera.model not in _COLMAP_DISTORTION_MODELS:
         raise ValueError(
-            f"camera {camera.camera_id}: COLMAP model {camera.model} is not OpenCV's pinhole "
-            f"model; supported: {', '.join(_COLMAP_OPENCV_MODELS)}"
+            f"camera {camera.camera_id}: COLMAP model {camera.model} is not supported; "
+            f"supported: {', '.join(_COLMAP_DISTORTION_MODELS)}"
         )
     names = _COLMAP_MODEL_PARAMS[camera.model]
     params = np.asarray(camera.params, dtype=np.float64)
@@ -162,7 +179,8 @@ def from_colmap_camera(
             f"{', '.join(names)}, got shape {params.shape}"
         )
     K, distortion = _colmap_intrinsics(camera.model, params)
-    return K.astype(dtype), None if distortion is None else distortion.astype(dtype)
+    model = _COLMAP_DISTORTION_MODELS[camera.model]
+    return K.astype(dtype), None if distortion is None else distortion.astype(dtype), model
 
 
 def _colmap_intrinsics(model: str, params, xp: Any = np):
@@ -173,22 +191,31 @@ def _colmap_intrinsics(model: str, params, xp: Any = np):
     zero, one = xp.zeros_like(fx), xp.ones_like(fx)
     rows = [fx, zero, value["cx"] - 0.5, zero, fy, value["cy"] - 0.5, zero, zero, one]
     K = xp.stack(rows, axis=-1).reshape(fx.shape + (3, 3))
-    given = {("k1" if name == "k" else name): v for name, v in value.items() if name[0] in "kp"}
+    given = {("k1" if name == "k" else name): v for name, v in value.items() if name[0] in "kpo"}
     if not given:
         return K, None
-    size = 4 if len(given) <= 4 else 8
-    distortion = xp.stack([given.get(name, zero) for name in _OPENCV_COEFFICIENTS[:size]], -1)
+    names = _COEFFICIENT_NAMES[_COLMAP_DISTORTION_MODELS[model]]
+    if names is _OPENCV_COEFFICIENTS:
+        names = names[: 4 if len(given) <= 4 else 8]
+    distortion = xp.stack([given.get(name, zero) for name in names], -1)
     return K, distortion
 
 
 def to_colmap_camera(
-    K: ArrayLike, width: int, height: int, *, distortion: ArrayLike | None = None, camera_id=1
+    K: ArrayLike,
+    width: int,
+    height: int,
+    *,
+    distortion: ArrayLike | None = None,
+    distortion_model: str = "opencv",
+    camera_id=1,
 ) -> ColmapCamera:
-    """A COLMAP camera of OpenCV intrinsics (inverse of `from_colmap_camera`).
+    """A COLMAP camera of intrinsics and distortion (inverse of `from_colmap_camera`).
 
-    The model is PINHOLE without distortion, OPENCV for 4 coefficients and FULL_OPENCV for 5 or
-    8 (k4 = k5 = k6 = 0 for 5). The principal point moves by +0.5 pixel (see
-    `from_colmap_camera`). Needs concrete (not traced) input.
+    The model is PINHOLE without distortion; for "opencv" OPENCV for 4 coefficients and
+    FULL_OPENCV for 5 or 8 (k4 = k5 = k6 = 0 for 5); OPENCV_FISHEYE for "fisheye" and FOV for
+    "fov". The principal point moves by +0.5 pixel (see `from_colmap_camera`). Needs concrete
+    (not traced) input.
 
     Raises:
       ValueError: for a non-zero skew (COLMAP's models have none) or a bad shape.
@@ -202,8 +229,10 @@ def to_colmap_camera(
     if distortion is None:
         return ColmapCamera(camera_id, "PINHOLE", width, height, np.asarray(pinhole))
     d = np.asarray(distortion, dtype=np.float64)
-    if d.shape not in ((4,), (5,), (8,)):
-        raise ValueError(f"distortion must have shape (4,), (5,) or (8,), got {d.shape}")
+    _distortion_arg(d, distortion_model)
+    if distortion_model != "opencv":
+        model = "OPENCV_FISHEYE" if distortion_model == "fisheye" else "FOV"
+        return ColmapCamera(camera_id, model, width, height, np.concatenate([pinhole, d]))
     model = "OPENCV" if len(d) == 4 else "FULL_OPENCV"
     params = np.concatenate([pinhole, d, np.zeros(8 - len(d) if len(d) > 4 else 0)])
     return ColmapCamera(camera_id, model, width, height, params)

@@ -36,7 +36,7 @@ from jax.core import Tracer
 from jax.typing import ArrayLike
 
 from . import _se3, _xla_cpu
-from ._camera import _distort_with_jacobian, _distortion_arg
+from ._camera import _distort_with_jacobian, _distortion_arg, _model_arg
 from ._frames import _assemble
 from ._matrix import matmul, matvec, transpose
 from ._numerics import eps
@@ -133,6 +133,7 @@ class _Options:
     cost_tolerance: float
     gradient_tolerance: float
     initial_damping: float
+    distortion_model: str = "opencv"
 
 
 @dataclasses.dataclass(frozen=True)
@@ -258,7 +259,9 @@ def _residuals(problem: _Problem, R: jax.Array, t: jax.Array, options: _Options)
     jacobian = None
     if problem.distortion is not None:
         xy = jnp.stack([x, y], axis=-1)
-        xy_d, (j_xx, j_xy, j_yy) = _distort_with_jacobian(xy, problem.distortion[:, None, :])
+        xy_d, (j_xx, j_xy, j_yy) = _distort_with_jacobian(
+            xy, problem.distortion[:, None, :], options.distortion_model
+        )
         xd, yd = xy_d[..., 0], xy_d[..., 1]
         jacobian = (j_xx[..., 0], j_xy[..., 0], j_yy[..., 0])
     else:
@@ -682,6 +685,7 @@ def refine(
     cost_tolerance: float | None = None,
     gradient_tolerance: float | None = None,
     initial_damping: float = 1e-3,
+    distortion_model: str = "opencv",
 ) -> RefineResult:
     """Refines camera poses by minimising the reprojection error (Levenberg-Marquardt on SE(3)).
 
@@ -722,6 +726,8 @@ def refine(
       gradient_tolerance: converged when `max |g| <= gradient_tolerance * (1 + cost)`;
         default `eps`.
       initial_damping: the starting LM damping factor (relative to diag(H)).
+      distortion_model: the lens model of `distortion`: "opencv", "fisheye" (Kannala-Brandt,
+        `(k1, k2, k3, k4)`) or "fov" (`(omega,)`); see `camera.distort`.
 
     Returns:
       A `RefineResult`. Problems with too few usable points, non-finite unmasked data, points
@@ -736,7 +742,7 @@ def refine(
     """
     values = (K, T_cam_world, points_world, pixels, mask, distortion, loss_scale)
     statics = (loss, max_iterations, step_tolerance, cost_tolerance, gradient_tolerance)
-    statics += (initial_damping,)
+    statics += (initial_damping, distortion_model)
     key = _signature(values, statics)
     plan = _PLANS.get(key) if key is not None else None
     if plan is None:
@@ -804,6 +810,7 @@ def _plan(
     cost_tolerance,
     gradient_tolerance,
     initial_damping,
+    distortion_model="opencv",
 ) -> _Plan:
     """`refine`'s argument checks, raising for bad input."""
     if loss not in LOSSES:
@@ -839,7 +846,11 @@ def _plan(
         mask = check_mask(mask, n)
     dist = arrays.get("distortion")
     if dist is not None:
-        _distortion_arg(dist if isinstance(dist, jax.Array) else jnp.asarray(dist))
+        _distortion_arg(
+            dist if isinstance(dist, jax.Array) else jnp.asarray(dist), distortion_model
+        )
+    else:
+        _model_arg(distortion_model)
     batch_parts = [K.shape[:-2], T.shape[:-2], P.shape[:-2], uv.shape[:-2]]
     if mask is not None:
         batch_parts.append(mask.shape[:-1])
@@ -865,6 +876,7 @@ def _plan(
         cost_tolerance=eps(dtype) ** 0.5 if cost_tolerance is None else float(cost_tolerance),
         gradient_tolerance=eps(dtype) if gradient_tolerance is None else float(gradient_tolerance),
         initial_damping=float(initial_damping),
+        distortion_model=distortion_model,
     )
     inputs = (K, T, P, uv, mask, dist, arrays["loss_scale"])
     return _Plan(options=options, batch=tuple(batch), dtype=dtype, inputs=inputs)

@@ -138,7 +138,7 @@ def check_colmap(folder: Path) -> None:
     )
     # OpenCV's K and distortion and back: float64 NumPy, every bit of the parameters kept.
     for camera in (cameras[1], cameras[2]):
-        K, distortion = cv.from_colmap_camera(camera)
+        K, distortion, _ = cv.from_colmap_camera(camera)
         assert isinstance(K, np.ndarray) and K.dtype == np.float64
         assert distortion is None or distortion.dtype == np.float64
         back = cv.to_colmap_camera(K, camera.width, camera.height, distortion=distortion)

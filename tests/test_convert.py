@@ -106,7 +106,10 @@ def test_colmap_camera_moves_the_principal_point_half_a_pixel(model, params, dis
     single_focal = model in ("SIMPLE_PINHOLE", "SIMPLE_RADIAL", "RADIAL")
     fx, fy = (params[0], params[0]) if single_focal else (params[0], params[1])
     cx, cy = params[1:3] if single_focal else params[2:4]
-    K, d = cv.from_colmap_camera(ColmapCamera(1, model, 640, 480, np.asarray(params)))
+    K, d, distortion_model = cv.from_colmap_camera(
+        ColmapCamera(1, model, 640, 480, np.asarray(params))
+    )
+    assert distortion_model == "opencv"
     # COLMAP puts pixel centres at +0.5, so OpenCV's principal point is 0.5 smaller.
     assert_close(K, [[fx, 0, cx - 0.5], [0, fy, cy - 0.5], [0, 0, 1]], atol=0)
     if distortion is None:
@@ -120,7 +123,7 @@ def test_colmap_camera_moves_the_principal_point_half_a_pixel(model, params, dis
     xy_distorted, _ = cv2.projectPoints(p, np.zeros(3), np.zeros(3), np.eye(3), coefficients)
     colmap = np.asarray([fx, fy]) * xy_distorted.reshape(2) + [cx, cy]
     assert_close(pixel.reshape(2), colmap - 0.5, atol=1e-12)
-    K_back, d_back = cv.from_colmap_camera(cv.to_colmap_camera(K, 640, 480, distortion=d))
+    K_back, d_back, _ = cv.from_colmap_camera(cv.to_colmap_camera(K, 640, 480, distortion=d))
     assert_close(K_back, K, atol=1e-12)
     if d is not None:
         assert_close(d_back[: len(d)], d, atol=0)
@@ -129,23 +132,18 @@ def test_colmap_camera_moves_the_principal_point_half_a_pixel(model, params, dis
 def test_colmap_camera_errors():
     from jaxframes.io import ColmapCamera
 
-    for model, count in [
-        ("OPENCV_FISHEYE", 8),
-        ("FOV", 5),
-        ("SIMPLE_RADIAL_FISHEYE", 4),
-        ("RADIAL_FISHEYE", 5),
-        ("THIN_PRISM_FISHEYE", 12),
-    ]:
-        camera = ColmapCamera(7, model, 640, 480, np.ones(count))
-        with pytest.raises(ValueError, match=rf"camera 7: COLMAP model {model} is not"):
-            cv.from_colmap_camera(camera)
+    camera = ColmapCamera(7, "THIN_PRISM_FISHEYE", 640, 480, np.ones(12))
+    with pytest.raises(ValueError, match=r"camera 7: COLMAP model THIN_PRISM_FISHEYE is not"):
+        cv.from_colmap_camera(camera)
     short = ColmapCamera(8, "OPENCV", 640, 480, np.ones(7))
     with pytest.raises(ValueError, match=r"OPENCV has parameters fx, fy, cx, cy, k1, k2, p1, p2"):
         cv.from_colmap_camera(short)
     with pytest.raises(ValueError, match=r"no skew, K\[0, 1\] = 0.5"):
         cv.to_colmap_camera([[500, 0.5, 320], [0, 500, 240], [0, 0, 1]], 640, 480)
-    with pytest.raises(ValueError, match=r"distortion must have shape \(4,\), \(5,\) or"):
+    with pytest.raises(ValueError, match=r"distortion of the 'opencv' model must have shape"):
         cv.to_colmap_camera(np.eye(3), 640, 480, distortion=np.zeros(3))
+    with pytest.raises(ValueError, match=r"'fisheye' model must have shape \(\.\.\., 4\)"):
+        cv.to_colmap_camera(np.eye(3), 640, 480, distortion=np.zeros(5), distortion_model="fisheye")
 
 
 @pytest.mark.float64(IN_FLOAT64)
