@@ -18,7 +18,7 @@ import jax
 import jax.numpy as jnp
 from jax.typing import ArrayLike
 
-from ._camera import _distortion_arg, _normalized_from_pixels, _undistort
+from ._camera import _distortion_arg, _model_arg, _normalized_from_pixels, _undistort
 from ._frames import _assemble
 from ._matrix import cross, det3, dot, transpose
 from ._numerics import eps
@@ -66,7 +66,7 @@ def _translation_for_rotation(R, P, x, y, w):
     return jnp.linalg.solve(normal, jnp.einsum("ki,k->i", A * ww[:, None], b))
 
 
-def _pnp_one(K, P, uv, mask, distortion):
+def _pnp_one(K, P, uv, mask, distortion, model="opencv"):
     dtype = P.dtype
     finite = jnp.all(jnp.isfinite(P), -1) & jnp.all(jnp.isfinite(uv), -1)
     invalid = jnp.any(mask & ~finite) | ~jnp.all(jnp.isfinite(K))
@@ -77,7 +77,7 @@ def _pnp_one(K, P, uv, mask, distortion):
     # Normalised image coordinates.
     xy = _normalized_from_pixels(K, uv)
     if distortion is not None:
-        xy = _undistort(xy, distortion[None, :], 20)
+        xy = _undistort(xy, distortion[None, :], 20, model)
     x, y = xy[:, 0], xy[:, 1]
     # World points centred and scaled (Hartley's normalisation), principal axes by PCA.
     centroid = jnp.sum(w[:, None] * P, 0) / jnp.maximum(count, 1)
@@ -151,7 +151,7 @@ def _pnp_one(K, P, uv, mask, distortion):
     return PnPResult(T, planar, ok, status)
 
 
-def _correspondences(solver: str, K, points_world, pixels, mask, distortion):
+def _correspondences(solver: str, K, points_world, pixels, mask, distortion, model="opencv"):
     """The 3D-2D inputs of `solver` (`pnp`, `ransac`, `covariance`), checked without device
     work: `(batch, dtype, (K, P, uv, mask, distortion))`, the arrays as given (host or device;
     mask and distortion None where not given), their broadcast batch shape and common float
@@ -167,7 +167,9 @@ def _correspondences(solver: str, K, points_world, pixels, mask, distortion):
     check_trailing_shape(P, "points_world", (3,))
     check_trailing_shape(uv, "pixels", (2,))
     if dist is not None:
-        _distortion_arg(dist)
+        _distortion_arg(dist, model)
+    else:
+        _model_arg(model)
     if P.ndim < 2 or uv.ndim < 2 or P.shape[-2] != uv.shape[-2]:
         raise ValueError(
             "points_world (..., N, 3) and pixels (..., N, 2) must have the same N, got "
@@ -208,6 +210,7 @@ def pnp(
     *,
     mask: ArrayLike | None = None,
     distortion: ArrayLike | None = None,
+    distortion_model: str = "opencv",
 ) -> PnPResult:
     """A closed-form camera pose from 3D points and their pixels: a start for `refine`.
 
@@ -222,7 +225,9 @@ def pnp(
       points_world: (..., N, 3) world points, N >= 4.
       pixels: (..., N, 2) observed pixels.
       mask: optional (..., N) booleans; false entries are ignored.
-      distortion: optional (..., 4 | 5 | 8) OpenCV coefficients, removed before solving.
+      distortion: optional coefficients of `distortion_model` (OpenCV's (..., 4 | 5 | 8) by
+        default), removed before solving.
+      distortion_model: "opencv", "fisheye" or "fov" (see `camera.distort`).
 
     Returns:
       A `PnPResult`; too few points (TOO_FEW_POINTS), collinear points (DEGENERATE),
@@ -235,13 +240,19 @@ def pnp(
       TypeError: a boolean, complex or non-numeric array argument, or a mask that is not
         boolean.
     """
-    batch, dtype, arrays = _correspondences("pnp", K, points_world, pixels, mask, distortion)
+    batch, dtype, arrays = _correspondences(
+        "pnp", K, points_world, pixels, mask, distortion, distortion_model
+    )
     K, P, uv, mask, dist = _flatten(batch, dtype, *arrays)
     if dist is None:
         solve = jax.vmap(lambda K_, P_, uv_, mask_: _pnp_one(K_, P_, uv_, mask_, None))
         args = (K, P, uv, mask)
     else:
-        solve = jax.vmap(_pnp_one)
+
+        def solve_one(K_, P_, uv_, mask_, dist_):
+            return _pnp_one(K_, P_, uv_, mask_, dist_, distortion_model)
+
+        solve = jax.vmap(solve_one)
         args = (K, P, uv, mask, dist)
     result = solve(*jax.lax.stop_gradient(args))
     return jax.tree_util.tree_map(lambda a: a.reshape(batch + a.shape[1:]), result)

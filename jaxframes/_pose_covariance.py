@@ -27,6 +27,7 @@ def covariance(
     loss: str = "l2",
     loss_scale: ArrayLike = 1.0,
     pixel_sigma: ArrayLike | None = None,
+    distortion_model: str = "opencv",
 ) -> jax.Array:
     """The 6x6 covariance of a pose's right perturbation at a reprojection-error optimum.
 
@@ -49,11 +50,13 @@ def covariance(
       points_world: (..., N, 3) world points, N >= 4.
       pixels: (..., N, 2) their pixels.
       mask: optional (..., N) booleans; false entries (outliers, padding) are left out.
-      distortion: optional (..., 4 | 5 | 8) OpenCV coefficients.
+      distortion: optional coefficients of `distortion_model` (OpenCV's (..., 4 | 5 | 8) by
+        default).
       loss: "l2", "huber" or "cauchy", as in `refine`.
       loss_scale: (...) the robust loss's scale, pixels.
       pixel_sigma: (...) the pixel noise's standard deviation; None estimates it from the
         residuals, `sigma^2 = sum_i m_i rho(|r_i|^2) / (2 n - 6)` over the n usable points.
+      distortion_model: "opencv", "fisheye" or "fov" (see `camera.distort`).
 
     Returns:
       (..., 6, 6) covariances in the (v, omega) order; NaN where fewer than 4 points are usable
@@ -65,7 +68,9 @@ def covariance(
     """
     if loss not in LOSSES:
         raise ValueError(f"loss must be one of {LOSSES}, got {loss!r}")
-    batch, dtype, arrays = _correspondences("covariance", K, points_world, pixels, mask, distortion)
+    batch, dtype, arrays = _correspondences(
+        "covariance", K, points_world, pixels, mask, distortion, distortion_model
+    )
     K_, P, uv, mask_, dist = _flatten(batch, dtype, *arrays)
     (T,) = as_float_arrays(T_cam_world=T_cam_world)
     check_trailing_shape(T, "T_cam_world", (4, 4))
@@ -81,15 +86,16 @@ def covariance(
     sigma = None
     if pixel_sigma is not None:
         sigma = jnp.broadcast_to(jnp.asarray(pixel_sigma, P.dtype), batch).reshape(size)
-    Sigma = _covariance(loss, K_, T, P, uv, mask_, dist, c, sigma)
+    Sigma = _covariance((loss, distortion_model), K_, T, P, uv, mask_, dist, c, sigma)
     return Sigma.reshape(batch + (6, 6))
 
 
 @functools.partial(jax.jit, static_argnums=0)
-def _covariance(loss, K, T, P, uv, mask, dist, loss_scale, sigma):
-    """`covariance` on flattened (B, ...) inputs."""
+def _covariance(statics, K, T, P, uv, mask, dist, loss_scale, sigma):
+    """`covariance` on flattened (B, ...) inputs; `statics` is `(loss, distortion_model)`."""
+    loss, distortion_model = statics
     problem = _problem(K, P, uv, mask, dist, loss_scale)
-    options = _Options(loss, 1, 0.0, 0.0, 0.0, 0.0)
+    options = _Options(loss, 1, 0.0, 0.0, 0.0, 0.0, distortion_model)
     R = T[:, :3, :3]
     linear = _linearise(problem, R, T[:, :3, 3], options)
     # H' = D H D^T with D = diag(R, R) (`_linearise`), so H^-1 = D^T H'^-1 D.

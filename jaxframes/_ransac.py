@@ -70,21 +70,22 @@ class _Options:
     samples_per_step: int
     min_inliers: int
     local_rounds: int
+    distortion_model: str = "opencv"
 
 
-def _bearings(K: jax.Array, uv: jax.Array, dist: jax.Array | None) -> jax.Array:
+def _bearings(K: jax.Array, uv: jax.Array, dist: jax.Array | None, model: str) -> jax.Array:
     """(N, 3) camera-frame rays `(x, y, 1)` of one problem's (N, 2) pixels."""
     xy = _normalized_from_pixels(K, uv)
     if dist is not None:
-        xy = _undistort(xy, dist, 20)
+        xy = _undistort(xy, dist, 20, model)
     return jnp.concatenate([xy, jnp.ones_like(xy[..., :1])], axis=-1)
 
 
-def _errors(K, T, P, uv, dist) -> jax.Array:
+def _errors(K, T, P, uv, dist, model: str) -> jax.Array:
     """(H, N) squared reprojection errors of (H, 4, 4) poses on one problem's (N,) points,
     infinite behind the camera."""
     p = jnp.einsum("hij,nj->hni", T[:, :3, :3], P) + T[:, None, :3, 3]
-    pixels = _project(K, p, None if dist is None else dist[None, None, :])
+    pixels = _project(K, p, None if dist is None else dist[None, None, :], model)
     e2 = jnp.sum((pixels - uv[None]) ** 2, axis=-1)
     return jnp.where(jnp.isnan(e2), jnp.inf, e2)
 
@@ -120,7 +121,8 @@ def _search(options: _Options, K, P, uv, usable, dist, key):
     """One problem's sampling loop: the best pose by MSAC cost and the samples drawn."""
     n = jnp.sum(usable, dtype=jnp.int32)
     order = jnp.argsort(~usable, stable=True)  # the usable points first
-    rays = _bearings(K, uv, dist)
+    model = options.distortion_model
+    rays = _bearings(K, uv, dist, model)
     eye = jnp.eye(4, dtype=P.dtype)
 
     def cond(state):
@@ -141,11 +143,11 @@ def _search(options: _Options, K, P, uv, usable, dist, key):
         # (else most poses of wrong samples would tie with the right ones).
         own = jnp.any(subset[None, :, None] == triples[:, None, :], axis=-1)  # (S, _PREVIEW)
         own = jnp.repeat(own, 4, axis=0)  # the four poses of each sample
-        preview = jnp.where(own, jnp.inf, _errors(K, T, P[subset], uv[subset], dist))
+        preview = jnp.where(own, jnp.inf, _errors(K, T, P[subset], uv[subset], dist, model))
         preview = _msac(preview, jnp.ones(_PREVIEW, bool), options.threshold)
         _, top = jax.lax.top_k(-jnp.where(valid, preview, jnp.inf), _FINALISTS)
         T, valid = T[top], valid[top]
-        e2 = _errors(K, T, P, uv, dist)
+        e2 = _errors(K, T, P, uv, dist, model)
         cost = jnp.where(valid, _msac(e2, usable, options.threshold), jnp.inf)
         k = jnp.argmin(cost)
         better = cost[k] < best_cost
@@ -163,7 +165,8 @@ def _search(options: _Options, K, P, uv, usable, dist, key):
 
 def _inliers(options: _Options, K, T, P, uv, usable, dist) -> jax.Array:
     """(B, N) the points within the threshold of (B, 4, 4) poses."""
-    e2 = jax.vmap(_errors)(K, T[:, None], P, uv, dist)[:, 0]
+    errors = functools.partial(_errors, model=options.distortion_model)
+    e2 = jax.vmap(errors)(K, T[:, None], P, uv, dist)[:, 0]
     return usable & (e2 < options.threshold**2)
 
 
@@ -198,7 +201,9 @@ def _ransac_flat(options: _Options, K, P, uv, mask, dist, key) -> RansacResult:
     refined_ok = jnp.ones_like(found)
     refined_status = jnp.zeros(P.shape[0], jnp.int32)
     for _ in range(options.local_rounds):
-        result = refine(K, T, P, uv, mask=inliers, distortion=dist)
+        result = refine(
+            K, T, P, uv, mask=inliers, distortion=dist, distortion_model=options.distortion_model
+        )
         T = jnp.where(result.ok[:, None, None], result.T_cam_world, T)
         refined_ok, refined_status = result.ok, result.status
         inliers = _inliers(options, K, T, P, uv, usable, dist)
@@ -229,6 +234,7 @@ def ransac(
     samples_per_step: int = 64,
     min_inliers: int = 6,
     local_rounds: int = 2,
+    distortion_model: str = "opencv",
 ) -> RansacResult:
     """A camera pose from 3D-2D correspondences with outliers (LO-RANSAC over `p3p`).
 
@@ -245,7 +251,8 @@ def ransac(
       pixels: (..., N, 2) their observed pixels.
       key: a `jax.random` key.
       mask: optional (..., N) booleans; false entries (padding) are ignored.
-      distortion: optional (..., 4 | 5 | 8) OpenCV coefficients.
+      distortion: optional coefficients of `distortion_model` (OpenCV's (..., 4 | 5 | 8) by
+        default).
       threshold: the inlier threshold on the reprojection error, pixels.
       confidence: the probability of having drawn one all-inlier sample when the search
         stops early.
@@ -253,6 +260,7 @@ def ransac(
       samples_per_step: samples drawn and scored together.
       min_inliers: the fewest inliers of a usable pose (fewer: TOO_FEW_INLIERS).
       local_rounds: refinements on the inliers after the search.
+      distortion_model: "opencv", "fisheye" or "fov" (see `camera.distort`).
 
     Returns:
       A `RansacResult`. Fewer than 4 usable points (TOO_FEW_POINTS), non-finite unmasked
@@ -264,7 +272,9 @@ def ransac(
       ValueError: bad shapes or options, N < 4, batch axes that do not broadcast.
       TypeError: a non-float array argument or a mask that is not boolean.
     """
-    batch, dtype, arrays = _correspondences("ransac", K, points_world, pixels, mask, distortion)
+    batch, dtype, arrays = _correspondences(
+        "ransac", K, points_world, pixels, mask, distortion, distortion_model
+    )
     if not threshold > 0 or not 0 < confidence < 1:
         raise ValueError(
             f"threshold must be > 0 and confidence in (0, 1), got {threshold}, {confidence}"
@@ -281,5 +291,6 @@ def ransac(
         int(samples_per_step),
         int(min_inliers),
         int(local_rounds),
+        distortion_model,
     )
     return _ransac(options, batch, dtype, *arrays, key)

@@ -231,3 +231,62 @@ def test_colmap_cameras_convert_both_ways_and_bad_input():
             distortion=np.zeros(4),
             distortion_model="fov",
         )
+
+
+def test_pnp_ransac_and_covariance_with_a_fisheye():
+    """A wide fisheye scene with 40 % outliers: `pose.ransac` finds the inliers and the pose
+    that `refine` reaches from the truth; `pose.pnp` on the inliers starts within reach; the
+    covariance equals the one at that optimum computed through `camera.project` by autodiff."""
+    rng = np.random.default_rng(4)
+    _, K, k, model = _camera("OPENCV_FISHEYE")
+    T_true = np.asarray(jf.se3.exp(np.array([0.3, -0.1, 0.2, 0.05, -0.1, 0.2])))
+    n = 200
+    points_cam = _rays(rng, n, 80.0)
+    points = np.asarray(jf.apply(np.linalg.inv(T_true), points_cam))
+    pixels = np.array(jf.camera.project(K, points_cam, distortion=k, distortion_model=model))
+    pixels += 0.5 * rng.normal(size=pixels.shape)
+    outliers = rng.random(n) < 0.4
+    pixels[outliers] = rng.uniform([0, 0], [WIDTH, HEIGHT], (outliers.sum(), 2))
+    result = jf.pose.ransac(
+        K, points, pixels, key=jax.random.key(0), distortion=k, distortion_model=model
+    )
+    assert bool(result.ok), int(result.status)
+    found = np.asarray(result.inliers)
+    assert np.mean(found[~outliers]) > 0.97 and not np.any(found & outliers)
+    best = jf.pose.refine(
+        K, T_true, points, pixels, mask=~outliers, distortion=k, distortion_model=model
+    )
+    np.testing.assert_allclose(
+        np.asarray(result.T_cam_world), np.asarray(best.T_cam_world), atol=1e-3
+    )
+    start = jf.pose.pnp(K, points, pixels, mask=~outliers, distortion=k, distortion_model=model)
+    assert bool(start.ok)
+    angle = np.linalg.norm(np.asarray(jf.so3.log(start.T_cam_world[:3, :3].T @ T_true[:3, :3])))
+    assert angle < 0.02
+    T = np.asarray(best.T_cam_world)
+    Sigma = np.asarray(
+        jf.pose.covariance(
+            K,
+            T,
+            points,
+            pixels,
+            mask=~outliers,
+            distortion=k,
+            distortion_model=model,
+            pixel_sigma=1.0,
+        )
+    )
+
+    def residuals(delta):
+        r, _ = jf.camera.reprojection_residuals(
+            K,
+            jf.se3.retract(T, delta),
+            points[~outliers],
+            pixels[~outliers],
+            distortion=k,
+            distortion_model=model,
+        )
+        return r.reshape(-1)
+
+    J = np.asarray(jax.jacfwd(residuals)(jnp.zeros(6)))
+    np.testing.assert_allclose(Sigma, np.linalg.inv(J.T @ J), rtol=1e-8, atol=1e-14)
