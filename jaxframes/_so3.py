@@ -287,6 +287,46 @@ def rotvec_from_quaternion(q: ArrayLike) -> jax.Array:
     return f[..., None] * u
 
 
+def quaternion_power(q: ArrayLike, t: ArrayLike) -> jax.Array:
+    """Powers `q^t = exp(t log q)` of unit quaternions: the rotation by `t` times the angle
+    about the same axis, along the shorter arc (`q` and `-q` give the same power; at a
+    half-turn exactly, both directions are shortest and either may be taken).
+
+    Args:
+      q: (..., 4) quaternions, wxyz (normalised first: only the direction counts).
+      t: (...) exponents; leading axes broadcast against `q`.
+
+    Returns:
+      (..., 4) unit quaternions, wxyz (`w < 0` where `|t|` times the angle exceeds pi).
+    """
+    q, t = as_float_arrays(q=q, t=t)
+    check_trailing_shape(q, "q", (4,))
+    q, t = align_batch((q, 1, "q"), (t, 0, "t"))
+    return quaternion_from_rotvec(t[..., None] * rotvec_from_quaternion(q))
+
+
+def quaternion_slerp(q_0: ArrayLike, q_1: ArrayLike, t: ArrayLike) -> jax.Array:
+    """Spherical linear interpolation `q_0 (q_0^-1 q_1)^t` of unit quaternions, along the
+    shorter arc between the two rotations (Shoemake 1985); `so3.slerp` on matrices.
+
+    Args:
+      q_0: (..., 4) quaternions at `t = 0`, wxyz (normalised first).
+      q_1: (..., 4) quaternions at `t = 1`.
+      t: (...) interpolation parameters in [0, 1] (others extrapolate). Leading axes of all
+        three broadcast.
+
+    Returns:
+      (..., 4) unit quaternions, wxyz; at `t = 1` the rotation of `q_1` (its sign may differ).
+    """
+    q_0, q_1, t = as_float_arrays(q_0=q_0, q_1=q_1, t=t)
+    check_trailing_shape(q_0, "q_0", (4,))
+    check_trailing_shape(q_1, "q_1", (4,))
+    q_0, q_1, t = align_batch((q_0, 1, "q_0"), (q_1, 1, "q_1"), (t, 0, "t"))
+    q_0, q_1 = _quaternion.normalize(q_0), _quaternion.normalize(q_1)
+    relative = _quaternion.multiply(_quaternion.conjugate(q_0), q_1)
+    return _quaternion.multiply(q_0, quaternion_power(relative, t))
+
+
 def left_jacobian(phi: ArrayLike) -> jax.Array:
     """Left Jacobian `Jl(phi)`: `exp(phi + d) ~= exp(Jl(phi) d) @ exp(phi)`.
 

@@ -1,13 +1,15 @@
-"""Trajectory, reconstruction and pose-graph files: TUM, KITTI, EuRoC, COLMAP's text model,
-BAL's bundle-adjustment problems, and 3D and planar pose graphs in g2o's and TORO's (GTSAM's
-`load3D` and `load2D`) formats.
+"""Trajectory, reconstruction and pose-graph files: TUM, KITTI, EuRoC, COLMAP's models (text
+and binary files, and a model directory), BAL's bundle-adjustment problems, and 3D and planar
+pose graphs in g2o's and TORO's (GTSAM's `load3D` and `load2D`) formats.
 
 Readers return NumPy arrays (files are host data; pass them to jaxframes functions as they
 are): float64 numbers and int64 ids and nanosecond timestamps. Readers and writers compute on
 the host in float64 NumPy, whatever `jax_enable_x64` says. Writers print floats with `repr`
 precision, so a written file reads back to the same bits and a second write is byte-identical.
 A malformed line raises `ValueError` naming the file and the line number; only comment lines
-(`#`) and, outside COLMAP's two-line image records, blank lines are skipped.
+(`#`) and, outside COLMAP's two-line image records, blank lines are skipped. COLMAP's binary
+files are read and written byte for byte (a read -> write cycle gives the same bytes); a
+malformed one raises `ValueError` naming the file and the byte offset (`cameras.bin:12: ...`).
 
 Frames follow jaxframes' naming: `T_world_body` maps body (camera, IMU) coordinates to the
 world frame; COLMAP stores world-to-camera poses (`T_cam_world`, see
@@ -22,7 +24,8 @@ import bz2
 import dataclasses
 import math
 import os
-from collections.abc import Iterable, Iterator
+import struct
+from collections.abc import Iterable, Iterator, Sequence
 from typing import Literal, TextIO, cast, overload
 
 import numpy as np
@@ -32,13 +35,25 @@ from . import _host
 __all__ = [
     "BALProblem",
     "ColmapCamera",
+    "ColmapFrame",
     "ColmapImage",
+    "ColmapModel",
     "ColmapPoint3D",
+    "ColmapRig",
+    "ColmapRigSensor",
     "PoseGraph",
     "read_bal",
     "read_colmap_cameras",
+    "read_colmap_cameras_binary",
+    "read_colmap_frames",
+    "read_colmap_frames_binary",
     "read_colmap_images",
+    "read_colmap_images_binary",
+    "read_colmap_model",
     "read_colmap_points3D",
+    "read_colmap_points3D_binary",
+    "read_colmap_rigs",
+    "read_colmap_rigs_binary",
     "read_euroc",
     "read_g2o",
     "read_kitti",
@@ -47,8 +62,16 @@ __all__ = [
     "read_tum",
     "write_bal",
     "write_colmap_cameras",
+    "write_colmap_cameras_binary",
+    "write_colmap_frames",
+    "write_colmap_frames_binary",
     "write_colmap_images",
+    "write_colmap_images_binary",
+    "write_colmap_model",
     "write_colmap_points3D",
+    "write_colmap_points3D_binary",
+    "write_colmap_rigs",
+    "write_colmap_rigs_binary",
     "write_euroc",
     "write_g2o",
     "write_kitti",
@@ -365,32 +388,73 @@ def write_euroc(
     _write_rows(path, header, ([int(s), *v] for s, v in zip(t, values)), delimiter=",")
 
 
-# --- COLMAP text model: cameras.txt and images.txt (Schönberger & Frahm 2016) -----------------
+# --- COLMAP models: cameras, images, points3D, rigs and frames, as text (`*.txt`) and binary
+# (`*.bin`) files (Schönberger & Frahm 2016; `colmap/scene/reconstruction_io_{text,binary}.cc`)
 
-# The parameters of COLMAP's camera models in COLMAP's order, as its `params_info` strings
-# (`colmap/sensor/models.h`; COLMAP's documentation, "Camera Models"). The one table of them:
-# `convert.from_colmap_camera` reads the parameters by name.
-_COLMAP_MODEL_PARAMS: dict[str, tuple[str, ...]] = {
-    model: tuple(names.split(", "))
-    for model, names in {
-        "SIMPLE_PINHOLE": "f, cx, cy",
-        "PINHOLE": "fx, fy, cx, cy",
-        "SIMPLE_RADIAL": "f, cx, cy, k",
-        "RADIAL": "f, cx, cy, k1, k2",
-        "OPENCV": "fx, fy, cx, cy, k1, k2, p1, p2",
-        "OPENCV_FISHEYE": "fx, fy, cx, cy, k1, k2, k3, k4",
-        "FULL_OPENCV": "fx, fy, cx, cy, k1, k2, p1, p2, k3, k4, k5, k6",
-        "FOV": "fx, fy, cx, cy, omega",
-        "SIMPLE_RADIAL_FISHEYE": "f, cx, cy, k",
-        "RADIAL_FISHEYE": "f, cx, cy, k1, k2",
-        "THIN_PRISM_FISHEYE": "fx, fy, cx, cy, k1, k2, p1, p2, k3, k4, sx1, sy1",
-    }.items()
-}
+# COLMAP's camera models: (model id, name, parameters in COLMAP's order), as
+# `colmap/sensor/models.h` defines them (the id is the one in `cameras.bin`, the parameters its
+# `params_info` strings; the tests compare the table with pycolmap 4.2's `CameraModelId` and
+# `Camera.params_info`). The one table of them: `convert.from_colmap_camera` reads the
+# parameters by name.
+_COLMAP_MODELS = (
+    (0, "SIMPLE_PINHOLE", "f, cx, cy"),
+    (1, "PINHOLE", "fx, fy, cx, cy"),
+    (2, "SIMPLE_RADIAL", "f, cx, cy, k"),
+    (3, "RADIAL", "f, cx, cy, k1, k2"),
+    (4, "OPENCV", "fx, fy, cx, cy, k1, k2, p1, p2"),
+    (5, "OPENCV_FISHEYE", "fx, fy, cx, cy, k1, k2, k3, k4"),
+    (6, "FULL_OPENCV", "fx, fy, cx, cy, k1, k2, p1, p2, k3, k4, k5, k6"),
+    (7, "FOV", "fx, fy, cx, cy, omega"),
+    (8, "SIMPLE_RADIAL_FISHEYE", "f, cx, cy, k"),
+    (9, "RADIAL_FISHEYE", "f, cx, cy, k1, k2"),
+    (10, "THIN_PRISM_FISHEYE", "fx, fy, cx, cy, k1, k2, p1, p2, k3, k4, sx1, sy1"),
+    (
+        11,
+        "RAD_TAN_THIN_PRISM_FISHEYE",
+        "fx, fy, cx, cy, k0, k1, k2, k3, k4, k5, p0, p1, s0, s1, s2, s3",
+    ),
+    (12, "SIMPLE_DIVISION", "f, cx, cy, k"),
+    (13, "DIVISION", "fx, fy, cx, cy, k"),
+    (14, "SIMPLE_FISHEYE", "f, cx, cy"),
+    (15, "FISHEYE", "fx, fy, cx, cy"),
+    (16, "EUCM", "fx, fy, cx, cy, alpha, beta"),
+    (17, "EQUIRECTANGULAR", "w, h"),
+)
+_COLMAP_MODEL_PARAMS = {name: tuple(params.split(", ")) for _, name, params in _COLMAP_MODELS}
+_COLMAP_MODEL_IDS = {name: model_id for model_id, name, _ in _COLMAP_MODELS}
+_COLMAP_MODEL_NAMES = {model_id: name for model_id, name, _ in _COLMAP_MODELS}
+# COLMAP's `SensorType` (`colmap/sensor/rig.h`): its name in text files, its int32 in binary ones.
+_COLMAP_SENSOR_TYPES = {"INVALID": -1, "CAMERA": 0, "IMU": 1}
+_COLMAP_SENSOR_NAMES = {number: name for name, number in _COLMAP_SENSOR_TYPES.items()}
+
+# The records of COLMAP's binary files, little endian and packed, with COLMAP's id types
+# (`camera_t`, `image_t`, `rig_t`, `frame_t`, `point2D_t`: uint32; `point3D_t`: uint64; a
+# model id or sensor type: int32). Each file opens with its uint64 number of records.
+_U8, _U64 = struct.Struct("<B"), struct.Struct("<Q")
+_CAMERA_BIN = struct.Struct("<IiQQ")  # camera_id, model_id, width, height; then the params
+_IMAGE_BIN = struct.Struct("<I7dI")  # image_id, qw qx qy qz tx ty tz, camera_id; then the name
+_POINT2D_BIN = np.dtype([("xy", "<f8", (2,)), ("point3D_id", "<i8")])  # uint64 max is -1
+_POINT3D_BIN = np.dtype(
+    [
+        ("point3D_id", "<u8"),
+        ("xyz", "<f8", (3,)),
+        ("rgb", "u1", (3,)),
+        ("error", "<f8"),
+        ("track_length", "<u8"),
+    ]
+)
+_TRACK_BIN = np.dtype([("image_id", "<u4"), ("point2D_idx", "<u4")])
+_RIG_BIN = struct.Struct("<II")  # rig_id, num_sensors
+_SENSOR_BIN = struct.Struct("<iI")  # sensor type, sensor id
+_POSE_BIN = struct.Struct("<7d")  # qw qx qy qz tx ty tz
+_FRAME_BIN = struct.Struct("<II7dI")  # frame_id, rig_id, rig_from_world, num_data_ids
+_DATA_ID_BIN = struct.Struct("<iIQ")  # sensor type, sensor id, data id
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
 class ColmapCamera:
-    """One line of COLMAP's `cameras.txt`: `CAMERA_ID MODEL WIDTH HEIGHT PARAMS[]`.
+    """One camera of COLMAP's `cameras.txt` (`CAMERA_ID MODEL WIDTH HEIGHT PARAMS[]`) or
+    `cameras.bin`.
 
     Attributes:
       camera_id: COLMAP's id.
@@ -410,7 +474,7 @@ class ColmapCamera:
 
 @dataclasses.dataclass(frozen=True, eq=False)
 class ColmapImage:
-    """One two-line record of COLMAP's `images.txt`.
+    """One image of COLMAP's `images.txt` (a two-line record) or `images.bin`.
 
     Attributes:
       image_id: COLMAP's id.
@@ -430,6 +494,162 @@ class ColmapImage:
     name: str
     xys: np.ndarray
     point3D_ids: np.ndarray
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class ColmapPoint3D:
+    """One 3D point of COLMAP's `points3D.txt`
+    (`POINT3D_ID X Y Z R G B ERROR TRACK[] as (IMAGE_ID, POINT2D_IDX)`) or `points3D.bin`.
+
+    Attributes:
+      point3D_id: COLMAP's id.
+      xyz: (3,) float64 world position.
+      rgb: (3,) int64 colour, 0-255.
+      error: the mean reprojection error COLMAP stored, in pixels.
+      image_ids: (L,) int64 the images that observe the point.
+      point2D_idxs: (L,) int64 the keypoint of each observation in its image's `xys`.
+    """
+
+    point3D_id: int
+    xyz: np.ndarray
+    rgb: np.ndarray
+    error: float
+    image_ids: np.ndarray
+    point2D_idxs: np.ndarray
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class ColmapRigSensor:
+    """A sensor of a COLMAP rig other than its reference sensor.
+
+    Attributes:
+      sensor_type: `"CAMERA"` or `"IMU"` (COLMAP's `SensorType`).
+      sensor_id: the sensor's id (for a camera, its `camera_id`).
+      qvec: (4,) float64 rotation of `sensor_from_rig` (`T_sensor_rig`, rig to sensor), wxyz,
+        or None where the rig's calibration does not know the pose.
+      tvec: (3,) float64 translation of `sensor_from_rig`, or None with `qvec`.
+    """
+
+    sensor_type: str
+    sensor_id: int
+    qvec: np.ndarray | None
+    tvec: np.ndarray | None
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class ColmapRig:
+    """One rig of COLMAP's `rigs.txt` / `rigs.bin` (COLMAP 3.12 and later).
+
+    Attributes:
+      rig_id: COLMAP's id.
+      ref_sensor: `(sensor_type, sensor_id)` of the reference sensor, whose frame is the rig's
+        (its `sensor_from_rig` is the identity); None for a rig without sensors.
+      sensors: the other sensors, each with its `sensor_from_rig` pose, in file order.
+    """
+
+    rig_id: int
+    ref_sensor: tuple[str, int] | None
+    sensors: tuple[ColmapRigSensor, ...]
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class ColmapFrame:
+    """One frame of COLMAP's `frames.txt` / `frames.bin` (COLMAP 3.12 and later): the
+    measurements its rig's sensors took at one time.
+
+    Attributes:
+      frame_id: COLMAP's id.
+      rig_id: the rig's id in `rigs.txt`.
+      qvec: (4,) float64 rotation of `rig_from_world` (`T_rig_world`, world to rig), wxyz.
+      tvec: (3,) float64 translation of `rig_from_world`.
+      data_ids: `(sensor_type, sensor_id, data_id)` of each measurement in file order; for a
+        camera, `data_id` is the `image_id`.
+    """
+
+    frame_id: int
+    rig_id: int
+    qvec: np.ndarray
+    tvec: np.ndarray
+    data_ids: tuple[tuple[str, int, int], ...]
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class ColmapModel:
+    """A COLMAP model directory (`read_colmap_model`): each part as `{id: record}` in file
+    order.
+
+    Attributes:
+      cameras, images, points3D: `read_colmap_cameras`, `read_colmap_images` and
+        `read_colmap_points3D` (or their `_binary` twins) of its files.
+      rigs, frames: those of `rigs.*` and `frames.*` (COLMAP 3.12 and later), or None where
+        the directory has none.
+    """
+
+    cameras: dict[int, ColmapCamera]
+    images: dict[int, ColmapImage]
+    points3D: dict[int, ColmapPoint3D]
+    rigs: dict[int, ColmapRig] | None = None
+    frames: dict[int, ColmapFrame] | None = None
+
+
+def _records(records) -> list:
+    """The records of a dict from a reader, or of an iterable, as a list."""
+    return list(records.values() if isinstance(records, dict) else records)
+
+
+def _insert(records: dict, key: int, record, where: str, field: str) -> None:
+    if key in records:
+        raise ValueError(f"{where}: {field} {key} appears twice")
+    records[key] = record
+
+
+def _check_params(where: str, model: str, count: int) -> None:
+    names = _COLMAP_MODEL_PARAMS.get(model)
+    if names is not None and count != len(names):
+        raise ValueError(
+            f"{where}: camera model {model} has {len(names)} parameters ({', '.join(names)}), "
+            f"got {count}"
+        )
+
+
+def _check_finite(path, values: np.ndarray, numbers: Sequence[int]) -> None:
+    """A `ValueError` naming the file and the number (a byte offset) of the first of the
+    (N, K) rows that holds a NaN or an infinity."""
+    bad = ~np.all(np.isfinite(values), axis=-1)
+    if np.any(bad):
+        k = int(np.argmax(bad))
+        raise ValueError(f"{_where(path, numbers[k])}: non-finite number in {values[k].tolist()}")
+
+
+def _keypoints(image: ColmapImage) -> tuple[np.ndarray, np.ndarray]:
+    """`(xys, point3D_ids)` of an image as (M, 2) float64 and (M,) int64."""
+    xys = np.asarray(image.xys, dtype=np.float64).reshape(-1, 2)
+    ids = np.asarray(image.point3D_ids, dtype=np.int64).reshape(-1)
+    if len(xys) != len(ids):
+        raise ValueError(
+            f"image {image.image_id}: xys {xys.shape} and point3D_ids {ids.shape} must have the "
+            "same length"
+        )
+    return xys, ids
+
+
+def _track(point: ColmapPoint3D) -> tuple[np.ndarray, np.ndarray]:
+    """`(image_ids, point2D_idxs)` of a 3D point as two (L,) int64."""
+    image_ids = np.asarray(point.image_ids, dtype=np.int64).reshape(-1)
+    idxs = np.asarray(point.point2D_idxs, dtype=np.int64).reshape(-1)
+    if len(image_ids) != len(idxs):
+        raise ValueError(
+            f"point {point.point3D_id}: image_ids {image_ids.shape} and point2D_idxs "
+            f"{idxs.shape} must have the same length"
+        )
+    return image_ids, idxs
+
+
+def _pose(qvec, tvec) -> list[float]:
+    return [*np.asarray(qvec, np.float64).reshape(4), *np.asarray(tvec, np.float64).reshape(3)]
+
+
+# --- COLMAP text files
 
 
 def read_colmap_cameras(path: str | os.PathLike) -> dict[int, ColmapCamera]:
@@ -453,24 +673,16 @@ def read_colmap_cameras(path: str | os.PathLike) -> dict[int, ColmapCamera]:
         width = _integer(path, number, fields[2], "WIDTH")
         height = _integer(path, number, fields[3], "HEIGHT")
         params = _numbers(path, number, fields[4:], "PARAMS: ")
-        names = _COLMAP_MODEL_PARAMS.get(model)
-        if names is not None and len(params) != len(names):
-            raise ValueError(
-                f"{_where(path, number)}: camera model {model} has {len(names)} parameters "
-                f"({', '.join(names)}), got {len(params)}"
-            )
-        if camera_id in cameras:
-            raise ValueError(f"{_where(path, number)}: CAMERA_ID {camera_id} appears twice")
-        cameras[camera_id] = ColmapCamera(
-            camera_id, model, width, height, np.asarray(params, dtype=np.float64)
-        )
+        _check_params(_where(path, number), model, len(params))
+        camera = ColmapCamera(camera_id, model, width, height, np.asarray(params, np.float64))
+        _insert(cameras, camera_id, camera, _where(path, number), "CAMERA_ID")
     return cameras
 
 
 def write_colmap_cameras(path: str | os.PathLike, cameras) -> None:
     """Writes `ColmapCamera`s (a dict from `read_colmap_cameras` or an iterable) as
     `cameras.txt`, with COLMAP's header, floats in `repr` precision."""
-    cameras = list(cameras.values() if isinstance(cameras, dict) else cameras)
+    cameras = _records(cameras)
     header = (
         "# Camera list with one line of data per camera:\n"
         "#   CAMERA_ID, MODEL, WIDTH, HEIGHT, PARAMS[]\n"
@@ -529,9 +741,7 @@ def read_colmap_images(path: str | os.PathLike) -> dict[int, ColmapImage]:
         xys = _numbers(path, point_number, points[0::3] + points[1::3], "POINTS2D: ")
         m = len(points) // 3
         ids = [_integer(path, point_number, f, "POINT3D_ID") for f in points[2::3]]
-        if image_id in images:
-            raise ValueError(f"{_where(path, number)}: IMAGE_ID {image_id} appears twice")
-        images[image_id] = ColmapImage(
+        image = ColmapImage(
             image_id=image_id,
             qvec=pose[:4],
             tvec=pose[4:],
@@ -540,23 +750,15 @@ def read_colmap_images(path: str | os.PathLike) -> dict[int, ColmapImage]:
             xys=np.asarray(xys, dtype=np.float64).reshape(2, m).T.copy(),
             point3D_ids=np.asarray(ids, dtype=np.int64),
         )
+        _insert(images, image_id, image, _where(path, number), "IMAGE_ID")
     return images
 
 
 def write_colmap_images(path: str | os.PathLike, images) -> None:
     """Writes `ColmapImage`s (a dict from `read_colmap_images` or an iterable) as `images.txt`,
     with COLMAP's header, floats in `repr` precision."""
-    images = list(images.values() if isinstance(images, dict) else images)
-    keypoints = []
-    for image in images:
-        xys = np.asarray(image.xys, dtype=np.float64).reshape(-1, 2)
-        ids = np.asarray(image.point3D_ids, dtype=np.int64).reshape(-1)
-        if len(xys) != len(ids):
-            raise ValueError(
-                f"image {image.image_id}: xys {xys.shape} and point3D_ids {ids.shape} must "
-                "have the same length"
-            )
-        keypoints.append((xys, ids))
+    images = _records(images)
+    keypoints = [_keypoints(image) for image in images]
     observations = sum(len(ids) for _, ids in keypoints)
     mean = observations / len(images) if images else 0.0
     with open(path, "w", encoding="utf-8") as f:
@@ -567,32 +769,10 @@ def write_colmap_images(path: str | os.PathLike, images) -> None:
             f"# Number of images: {len(images)}, mean observations per image: {mean!r}\n"
         )
         for image, (xys, ids) in zip(images, keypoints):
-            pose = [*np.asarray(image.qvec, np.float64), *np.asarray(image.tvec, np.float64)]
+            pose = _pose(image.qvec, image.tvec)
             f.write(" ".join(_text(x) for x in [image.image_id, *pose, image.camera_id]))
             f.write(f" {image.name}\n")
             f.write(" ".join(f"{x!r} {y!r} {i}" for (x, y), i in zip(xys.tolist(), ids)) + "\n")
-
-
-@dataclasses.dataclass(frozen=True, eq=False)
-class ColmapPoint3D:
-    """One line of COLMAP's `points3D.txt`:
-    `POINT3D_ID X Y Z R G B ERROR TRACK[] as (IMAGE_ID, POINT2D_IDX)`.
-
-    Attributes:
-      point3D_id: COLMAP's id.
-      xyz: (3,) float64 world position.
-      rgb: (3,) int64 colour, 0-255.
-      error: the mean reprojection error COLMAP stored, in pixels.
-      image_ids: (L,) int64 the images that observe the point.
-      point2D_idxs: (L,) int64 the keypoint of each observation in its image's `xys`.
-    """
-
-    point3D_id: int
-    xyz: np.ndarray
-    rgb: np.ndarray
-    error: float
-    image_ids: np.ndarray
-    point2D_idxs: np.ndarray
 
 
 def read_colmap_points3D(path: str | os.PathLike) -> dict[int, ColmapPoint3D]:
@@ -624,9 +804,7 @@ def read_colmap_points3D(path: str | os.PathLike) -> dict[int, ColmapPoint3D]:
                 f"{len(track)} fields"
             )
         track_ids = [_integer(path, number, f, "TRACK[]") for f in track]
-        if point3D_id in points:
-            raise ValueError(f"{_where(path, number)}: POINT3D_ID {point3D_id} appears twice")
-        points[point3D_id] = ColmapPoint3D(
+        point = ColmapPoint3D(
             point3D_id=point3D_id,
             xyz=np.asarray(xyz, dtype=np.float64),
             rgb=np.asarray(rgb, dtype=np.int64),
@@ -634,23 +812,16 @@ def read_colmap_points3D(path: str | os.PathLike) -> dict[int, ColmapPoint3D]:
             image_ids=np.asarray(track_ids[0::2], dtype=np.int64),
             point2D_idxs=np.asarray(track_ids[1::2], dtype=np.int64),
         )
+        _insert(points, point3D_id, point, _where(path, number), "POINT3D_ID")
     return points
 
 
 def write_colmap_points3D(path: str | os.PathLike, points) -> None:
     """Writes `ColmapPoint3D`s (a dict from `read_colmap_points3D` or an iterable) as
     `points3D.txt`, with COLMAP's header, floats in `repr` precision."""
-    points = list(points.values() if isinstance(points, dict) else points)
     rows = []
-    for p in points:
-        image_ids = np.asarray(p.image_ids, dtype=np.int64).reshape(-1)
-        idxs = np.asarray(p.point2D_idxs, dtype=np.int64).reshape(-1)
-        if len(image_ids) != len(idxs):
-            raise ValueError(
-                f"point {p.point3D_id}: image_ids {image_ids.shape} and point2D_idxs "
-                f"{idxs.shape} must have the same length"
-            )
-        track = np.stack([image_ids, idxs], axis=1).reshape(-1).tolist()
+    for p in _records(points):
+        track = np.stack(_track(p), axis=1).reshape(-1).tolist()
         xyz = np.asarray(p.xyz, dtype=np.float64).tolist()
         rgb = np.asarray(p.rgb, dtype=np.int64).tolist()
         rows.append([p.point3D_id, *xyz, *rgb, float(p.error), *track])
@@ -661,6 +832,793 @@ def write_colmap_points3D(path: str | os.PathLike, points) -> None:
         f"# Number of points: {len(rows)}, mean track length: {mean!r}"
     )
     _write_rows(path, header, rows)
+
+
+class _Fields:
+    """The fields of one line of `rigs.txt` or `frames.txt`, taken from the front; errors name
+    the file and line."""
+
+    def __init__(self, path, number: int, text: str):
+        self.where = _where(path, number)
+        self.path, self.number, self.fields, self.next = path, number, text.split(), 0
+
+    def take(self, count: int, what: str) -> list[str]:
+        if self.next + count > len(self.fields):
+            raise ValueError(f"{self.where}: the line ends before {what}")
+        self.next += count
+        return self.fields[self.next - count : self.next]
+
+    def integer(self, what: str) -> int:
+        return _integer(self.path, self.number, self.take(1, what)[0], what)
+
+    def sensor(self, what: str) -> tuple[str, int]:
+        (name,) = self.take(1, f"{what}_TYPE")
+        if name not in _COLMAP_SENSOR_TYPES:
+            raise ValueError(
+                f"{self.where}: {what}_TYPE must be one of {', '.join(_COLMAP_SENSOR_TYPES)}, "
+                f"got {name!r}"
+            )
+        return name, self.integer(f"{what}_ID")
+
+    def pose(self, what: str) -> tuple[np.ndarray, np.ndarray]:
+        fields = self.take(7, f"{what}[QW, QX, QY, QZ, TX, TY, TZ]")
+        pose = np.asarray(_numbers(self.path, self.number, fields), dtype=np.float64)
+        _check_quaternions(self.path, pose[None, :4], [self.number])
+        return pose[:4], pose[4:]
+
+    def end(self) -> None:
+        if self.next != len(self.fields):
+            raise ValueError(
+                f"{self.where}: {len(self.fields) - self.next} fields after the end of the "
+                f"record: {' '.join(self.fields[self.next :])[:80]!r}"
+            )
+
+
+def read_colmap_rigs(path: str | os.PathLike) -> dict[int, ColmapRig]:
+    """Reads COLMAP's `rigs.txt` into `{rig_id: ColmapRig}` (in file order).
+
+    A line is `RIG_ID NUM_SENSORS REF_SENSOR_TYPE REF_SENSOR_ID`, then for each other sensor
+    `SENSOR_TYPE SENSOR_ID HAS_POSE` and, where `HAS_POSE` is 1, `sensor_from_rig` as
+    `QW QX QY QZ TX TY TZ`.
+
+    Raises:
+      ValueError: naming the file and line for a short or long line, a non-integer, a
+        non-number, an unknown sensor type, `HAS_POSE` other than 0 or 1, a zero quaternion or
+        a repeated rig id.
+    """
+    rigs: dict[int, ColmapRig] = {}
+    for number, text in _lines(path):
+        fields = _Fields(path, number, text)
+        rig_id = fields.integer("RIG_ID")
+        count = fields.integer("NUM_SENSORS")
+        ref_sensor = fields.sensor("REF_SENSOR") if count > 0 else None
+        sensors = []
+        for _ in range(count - 1):
+            sensor_type, sensor_id = fields.sensor("SENSOR")
+            has_pose = fields.integer("HAS_POSE")
+            if has_pose not in (0, 1):
+                raise ValueError(f"{fields.where}: HAS_POSE must be 0 or 1, got {has_pose}")
+            qvec, tvec = fields.pose("SENSOR_FROM_RIG") if has_pose else (None, None)
+            sensors.append(ColmapRigSensor(sensor_type, sensor_id, qvec, tvec))
+        fields.end()
+        _insert(rigs, rig_id, ColmapRig(rig_id, ref_sensor, tuple(sensors)), fields.where, "RIG_ID")
+    return rigs
+
+
+def _sensor_from_rig(sensor: ColmapRigSensor) -> list[float] | None:
+    """The 7 numbers of a sensor's pose, or None for a sensor without one."""
+    if (sensor.qvec is None) != (sensor.tvec is None):
+        raise ValueError(
+            f"sensor {sensor.sensor_type} {sensor.sensor_id}: qvec and tvec must both be given "
+            "or both be None"
+        )
+    return None if sensor.qvec is None else _pose(sensor.qvec, sensor.tvec)
+
+
+def write_colmap_rigs(path: str | os.PathLike, rigs) -> None:
+    """Writes `ColmapRig`s (a dict from `read_colmap_rigs` or an iterable) as `rigs.txt`, with
+    COLMAP's header, floats in `repr` precision."""
+    rigs = _records(rigs)
+    header = (
+        "# Rig calib list with one line of data per calib:\n"
+        "#   RIG_ID, NUM_SENSORS, REF_SENSOR_TYPE, REF_SENSOR_ID, SENSORS[] as (SENSOR_TYPE, "
+        "SENSOR_ID, HAS_POSE, [QW, QX, QY, QZ, TX, TY, TZ])\n"
+        f"# Number of rigs: {len(rigs)}"
+    )
+    rows = []
+    for rig in rigs:
+        if rig.ref_sensor is None and rig.sensors:
+            raise ValueError(f"rig {rig.rig_id}: a rig with sensors needs a ref_sensor")
+        row = [rig.rig_id, len(rig.sensors) + (rig.ref_sensor is not None)]
+        row += [] if rig.ref_sensor is None else list(rig.ref_sensor)
+        for sensor in rig.sensors:
+            pose = _sensor_from_rig(sensor)
+            row += [sensor.sensor_type, sensor.sensor_id, *([0] if pose is None else [1, *pose])]
+        rows.append(row)
+    _write_rows(path, header, rows)
+
+
+def read_colmap_frames(path: str | os.PathLike) -> dict[int, ColmapFrame]:
+    """Reads COLMAP's `frames.txt` into `{frame_id: ColmapFrame}` (in file order).
+
+    A line is `FRAME_ID RIG_ID QW QX QY QZ TX TY TZ NUM_DATA_IDS`, the pose `rig_from_world`,
+    then `SENSOR_TYPE SENSOR_ID DATA_ID` for each data id.
+
+    Raises:
+      ValueError: naming the file and line for a short or long line, a non-integer, a
+        non-number, an unknown sensor type, a zero quaternion or a repeated frame id.
+    """
+    frames: dict[int, ColmapFrame] = {}
+    for number, text in _lines(path):
+        fields = _Fields(path, number, text)
+        frame_id = fields.integer("FRAME_ID")
+        rig_id = fields.integer("RIG_ID")
+        qvec, tvec = fields.pose("RIG_FROM_WORLD")
+        count = fields.integer("NUM_DATA_IDS")
+        data_ids = tuple(
+            (*fields.sensor("SENSOR"), fields.integer("DATA_ID")) for _ in range(count)
+        )
+        fields.end()
+        frame = ColmapFrame(frame_id, rig_id, qvec, tvec, data_ids)
+        _insert(frames, frame_id, frame, fields.where, "FRAME_ID")
+    return frames
+
+
+def write_colmap_frames(path: str | os.PathLike, frames) -> None:
+    """Writes `ColmapFrame`s (a dict from `read_colmap_frames` or an iterable) as `frames.txt`,
+    with COLMAP's header, floats in `repr` precision."""
+    frames = _records(frames)
+    header = (
+        "# Frame list with one line of data per frame:\n"
+        "#   FRAME_ID, RIG_ID, RIG_FROM_WORLD[QW, QX, QY, QZ, TX, TY, TZ], NUM_DATA_IDS, "
+        "DATA_IDS[] as (SENSOR_TYPE, SENSOR_ID, DATA_ID)\n"
+        f"# Number of frames: {len(frames)}"
+    )
+    rows = (
+        [
+            frame.frame_id,
+            frame.rig_id,
+            *_pose(frame.qvec, frame.tvec),
+            len(frame.data_ids),
+            *(field for data_id in frame.data_ids for field in data_id),
+        ]
+        for frame in frames
+    )
+    _write_rows(path, header, rows)
+
+
+# --- COLMAP binary files
+
+
+class _BinaryFile:
+    """A COLMAP binary file in memory, read from the front; its errors name the file and the
+    byte offset (`path:offset`)."""
+
+    def __init__(self, path):
+        self.path = path
+        with open(path, "rb") as f:
+            self.data = f.read()
+        self.offset = 0
+
+    def error(self, message: str, offset: int | None = None) -> ValueError:
+        return ValueError(
+            f"{_where(self.path, self.offset if offset is None else offset)}: {message}"
+        )
+
+    def take(self, size: int, what: str) -> int:
+        """The offset of the next `size` bytes, which the file moves past."""
+        start, left = self.offset, len(self.data) - self.offset
+        if size > left:
+            raise self.error(f"the file ends inside {what} ({size} bytes needed, {left} left)")
+        self.offset = start + size
+        return start
+
+    def unpack(self, fmt: struct.Struct, what: str) -> tuple:
+        return fmt.unpack_from(self.data, self.take(fmt.size, what))
+
+    def array(self, dtype: np.dtype, count: int, what: str) -> np.ndarray:
+        return np.frombuffer(self.data, dtype, count, self.take(count * dtype.itemsize, what))
+
+    def count(self, what: str, smallest: int) -> int:
+        """The uint64 number of records that opens the file, each at least `smallest` bytes."""
+        (n,) = self.unpack(_U64, f"the number of {what}")
+        left = len(self.data) - self.offset
+        if n * smallest > left:
+            raise self.error(
+                f"{n} {what} need at least {n * smallest} bytes, the file has {left} after the "
+                "count",
+                0,
+            )
+        return n
+
+    def name(self, what: str) -> str:
+        """A NUL-terminated string (bytes that are not UTF-8 kept by `surrogateescape`)."""
+        end = self.data.find(b"\0", self.offset)
+        if end < 0:
+            raise self.error(f"{what} has no NUL terminator before the end of the file")
+        start, self.offset = self.offset, end + 1
+        return self.data[start:end].decode("utf-8", "surrogateescape")
+
+    def pose(self, what: str) -> tuple[np.ndarray, np.ndarray]:
+        start = self.offset
+        pose = np.asarray(self.unpack(_POSE_BIN, what), dtype=np.float64)
+        _check_finite(self.path, pose[None], [start])
+        _check_quaternions(self.path, pose[None, :4], [start])
+        return pose[:4], pose[4:]
+
+    def sensor_type(self, number: int, offset: int) -> str:
+        name = _COLMAP_SENSOR_NAMES.get(number)
+        if name is None:
+            known = ", ".join(f"{n} ({name})" for n, name in _COLMAP_SENSOR_NAMES.items())
+            raise self.error(f"unknown sensor type {number}; known: {known}", offset)
+        return name
+
+    def finish(self, n: int, what: str) -> None:
+        if self.offset != len(self.data):
+            raise self.error(f"{len(self.data) - self.offset} bytes after the {n} {what}")
+
+
+def _pack(fmt: struct.Struct, what: str, *values) -> bytes:
+    try:
+        return fmt.pack(*values)
+    except struct.error as e:  # an id or size outside its binary type
+        raise ValueError(
+            f"{what}: {values} do not fit COLMAP's binary types ({fmt.format!r}): {e}"
+        ) from None
+
+
+def _fit(values: np.ndarray, dtype, what: str, owner) -> np.ndarray:
+    """Integers `values` as `dtype`, or a `ValueError` naming `owner(k)` of the first that does
+    not fit."""
+    info = np.iinfo(dtype)
+    flat = values.reshape(-1)
+    bad = (flat < info.min) | (flat > info.max)
+    if np.any(bad):
+        k = int(np.argmax(bad))
+        raise ValueError(
+            f"{owner(k)}: {what} must be in [{info.min}, {info.max}] in COLMAP's binary format, "
+            f"got {flat[k]}"
+        )
+    return values.astype(dtype)
+
+
+def _write_bytes(path, chunks: list[bytes]) -> None:
+    with open(path, "wb") as f:
+        f.write(b"".join(chunks))
+
+
+def read_colmap_cameras_binary(path: str | os.PathLike) -> dict[int, ColmapCamera]:
+    """Reads COLMAP's `cameras.bin` into `{camera_id: ColmapCamera}` (in file order).
+
+    Per camera: uint32 `camera_id`, int32 model id, uint64 width and height, then the model's
+    float64 parameters.
+
+    Raises:
+      ValueError: naming the file and byte offset for a count larger than the file, a
+        truncated record, an unknown model id, a non-finite parameter, a repeated camera id or
+        bytes after the last camera.
+    """
+    f = _BinaryFile(path)
+    n = f.count("cameras", _CAMERA_BIN.size)
+    cameras: dict[int, ColmapCamera] = {}
+    for _ in range(n):
+        start = f.offset
+        camera_id, model_id, width, height = f.unpack(_CAMERA_BIN, "a camera")
+        model = _COLMAP_MODEL_NAMES.get(model_id)
+        if model is None:
+            raise f.error(
+                f"camera {camera_id} has unknown model id {model_id}; known: 0 to "
+                f"{len(_COLMAP_MODELS) - 1}",
+                start + 4,
+            )
+        count = len(_COLMAP_MODEL_PARAMS[model])
+        at = f.offset
+        params = f.array(np.dtype("<f8"), count, f"camera {camera_id}'s {model} parameters")
+        _check_finite(path, params[None], [at])
+        camera = ColmapCamera(camera_id, model, width, height, params.astype(np.float64))
+        _insert(cameras, camera_id, camera, _where(path, start), "CAMERA_ID")
+    f.finish(n, "cameras")
+    return cameras
+
+
+def write_colmap_cameras_binary(path: str | os.PathLike, cameras) -> None:
+    """Writes `ColmapCamera`s (a dict or an iterable) as COLMAP's `cameras.bin`.
+
+    Raises:
+      ValueError: for a model without a binary id, parameters that do not match the model, or
+        an id or size outside its binary type.
+    """
+    cameras = _records(cameras)
+    chunks = [_U64.pack(len(cameras))]
+    for c in cameras:
+        if c.model not in _COLMAP_MODEL_IDS:
+            raise ValueError(
+                f"camera {c.camera_id}: COLMAP's binary format has no id for model {c.model!r}; "
+                f"known: {', '.join(_COLMAP_MODEL_IDS)}"
+            )
+        params = np.asarray(c.params, dtype=np.float64).reshape(-1)
+        _check_params(f"camera {c.camera_id}", c.model, len(params))
+        values = (c.camera_id, _COLMAP_MODEL_IDS[c.model], c.width, c.height)
+        chunks += [
+            _pack(_CAMERA_BIN, f"camera {c.camera_id}", *values),
+            params.astype("<f8").tobytes(),
+        ]
+    _write_bytes(path, chunks)
+
+
+def read_colmap_images_binary(path: str | os.PathLike) -> dict[int, ColmapImage]:
+    """Reads COLMAP's `images.bin` into `{image_id: ColmapImage}` (in file order).
+
+    Per image: uint32 `image_id`, float64 `qw qx qy qz tx ty tz`, uint32 `camera_id`, the name
+    as NUL-terminated bytes (UTF-8; other bytes kept by `surrogateescape`), uint64 number of
+    keypoints, then per keypoint float64 `x y` and the uint64 `point3D_id` (its maximum, -1
+    here, for none).
+
+    Raises:
+      ValueError: naming the file and byte offset for a count larger than the file, a
+        truncated record, a name without its NUL, a non-finite number, a zero quaternion, a
+        repeated image id or bytes after the last image.
+    """
+    f = _BinaryFile(path)
+    n = f.count("images", _IMAGE_BIN.size + 1 + _U64.size)
+    images: dict[int, ColmapImage] = {}
+    for _ in range(n):
+        start = f.offset
+        image_id, *numbers, camera_id = f.unpack(_IMAGE_BIN, "an image")
+        pose = np.asarray(numbers, dtype=np.float64)
+        _check_finite(path, pose[None], [start + 4])
+        _check_quaternions(path, pose[None, :4], [start + 4])
+        name = f.name(f"the name of image {image_id}")
+        (m,) = f.unpack(_U64, f"image {image_id}'s number of keypoints")
+        at = f.offset
+        points = f.array(_POINT2D_BIN, m, f"image {image_id}'s {m} keypoints")
+        _check_finite(path, points["xy"], range(at, f.offset, _POINT2D_BIN.itemsize))
+        image = ColmapImage(
+            image_id=image_id,
+            qvec=pose[:4],
+            tvec=pose[4:],
+            camera_id=camera_id,
+            name=name,
+            xys=points["xy"].astype(np.float64),
+            point3D_ids=points["point3D_id"].astype(np.int64),
+        )
+        _insert(images, image_id, image, _where(path, start), "IMAGE_ID")
+    f.finish(n, "images")
+    return images
+
+
+def write_colmap_images_binary(path: str | os.PathLike, images) -> None:
+    """Writes `ColmapImage`s (a dict or an iterable) as COLMAP's `images.bin`.
+
+    Raises:
+      ValueError: for keypoints and ids of different lengths, a name with a NUL byte, a
+        `point3D_id` below -1, or an id outside its binary type.
+    """
+    images = _records(images)
+    chunks = [_U64.pack(len(images))]
+    for image in images:
+        xys, ids = _keypoints(image)
+        what = f"image {image.image_id}"
+        if np.any(ids < -1):
+            raise ValueError(f"{what}: point3D_ids must be -1 (none) or ids, got {ids.min()}")
+        name = image.name.encode("utf-8", "surrogateescape")
+        if b"\0" in name:
+            raise ValueError(f"{what}: the name {image.name!r} holds a NUL byte")
+        points = np.empty(len(ids), _POINT2D_BIN)
+        points["xy"], points["point3D_id"] = xys, ids
+        chunks += [
+            _pack(
+                _IMAGE_BIN, what, image.image_id, *_pose(image.qvec, image.tvec), image.camera_id
+            ),
+            name + b"\0",
+            _U64.pack(len(ids)),
+            points.tobytes(),
+        ]
+    _write_bytes(path, chunks)
+
+
+def _fixed_parts(starts: np.ndarray, size: int, total: int) -> np.ndarray:
+    """The (total,) bool mask of the `size`-byte fixed parts of the records at byte offsets
+    `starts` in a `points3D.bin` of `total` bytes; the others are the count and the tracks."""
+    edges = np.zeros(total + 1, np.int8)
+    edges[starts] = 1
+    edges[starts + size] -= 1  # back to 0 where a record without a track follows at once
+    return np.cumsum(edges[:-1], dtype=np.int8).view(bool)
+
+
+def read_colmap_points3D_binary(path: str | os.PathLike) -> dict[int, ColmapPoint3D]:
+    """Reads COLMAP's `points3D.bin` into `{point3D_id: ColmapPoint3D}` (in file order).
+
+    Per point: uint64 `point3D_id`, float64 `x y z`, uint8 `r g b`, float64 error, uint64 track
+    length, then per track element uint32 `image_id` and uint32 `point2D_idx`.
+
+    Raises:
+      ValueError: naming the file and byte offset for a count larger than the file, a
+        truncated record, a non-finite number, an id above int64's range, a repeated point id
+        or bytes after the last point.
+    """
+    f = _BinaryFile(path)
+    n = f.count("3D points", _POINT3D_BIN.itemsize)
+    data, size = f.data, _POINT3D_BIN.itemsize
+    # Only the track lengths need a loop (each places the next record); the fixed parts and the
+    # tracks are then picked out of the whole file by one mask each, 4x faster than a slice
+    # per record (measured on 100k points).
+    starts = []
+    start = f.offset
+    for _ in range(n):
+        if start + size > len(data):
+            left = len(data) - start
+            message = f"the file ends inside a 3D point ({size} bytes needed, {left} left)"
+            raise f.error(message, start)
+        starts.append(start)
+        start += size + 8 * _U64.unpack_from(data, start + size - _U64.size)[0]
+        if start > len(data):
+            (point3D_id,) = _U64.unpack_from(data, starts[-1])
+            f.offset = starts[-1] + size
+            raise f.error(f"the file ends inside the track of 3D point {point3D_id}")
+    f.offset = start
+    f.finish(n, "3D points")
+    raw = np.frombuffer(data, np.uint8)
+    fixed = _fixed_parts(np.array(starts, dtype=np.int64), size, len(data))
+    records = raw[fixed].view(_POINT3D_BIN)
+    fixed[: _U64.size] = True  # the count
+    tracks = raw[~fixed].view(_TRACK_BIN)
+    big = records["point3D_id"] > np.iinfo(np.int64).max
+    if np.any(big):
+        k = int(np.argmax(big))
+        raise f.error(f"point3D_id {records['point3D_id'][k]} is above int64's range", starts[k])
+    xyz, error = records["xyz"].astype(np.float64), records["error"].astype(np.float64)
+    _check_finite(path, np.column_stack([xyz, error]), [s + 8 for s in starts])
+    ids, rgb = records["point3D_id"].astype(np.int64), records["rgb"].astype(np.int64)
+    image_ids = tracks["image_id"].astype(np.int64)
+    idxs = tracks["point2D_idx"].astype(np.int64)
+    bounds = np.concatenate([[0], np.cumsum(records["track_length"].astype(np.int64))]).tolist()
+    points = {
+        point3D_id: ColmapPoint3D(point3D_id, x, c, e, image_ids[a:b], idxs[a:b])
+        for point3D_id, x, c, e, a, b in zip(
+            ids.tolist(), xyz, rgb, error.tolist(), bounds[:-1], bounds[1:]
+        )
+    }
+    if len(points) != n:
+        seen = set()
+        for k, point3D_id in enumerate(ids.tolist()):
+            if point3D_id in seen:
+                raise f.error(f"POINT3D_ID {point3D_id} appears twice", starts[k])
+            seen.add(point3D_id)
+    return points
+
+
+def write_colmap_points3D_binary(path: str | os.PathLike, points) -> None:
+    """Writes `ColmapPoint3D`s (a dict or an iterable) as COLMAP's `points3D.bin`.
+
+    Raises:
+      ValueError: for a track whose two arrays differ in length, or an id, colour or
+        `point2D_idx` outside its binary type.
+    """
+    points = _records(points)
+    tracks = [_track(p) for p in points]
+    image_ids, lengths = _flat([image_ids for image_ids, _ in tracks])
+    idxs, _ = _flat([idxs for _, idxs in tracks])
+
+    def point(k: int) -> str:
+        return f"point {points[k].point3D_id}"
+
+    records = np.empty(len(points), _POINT3D_BIN)
+    ids = np.array([p.point3D_id for p in points], dtype=np.int64)
+    records["point3D_id"] = _fit(ids, np.uint64, "point3D_id", point)
+    records["xyz"] = np.array([np.asarray(p.xyz, np.float64) for p in points]).reshape(-1, 3)
+    rgb = np.array([np.asarray(p.rgb, np.int64) for p in points]).reshape(-1, 3)
+    records["rgb"] = _fit(rgb, np.uint8, "R G B", lambda k: point(k // 3))
+    records["error"] = [float(p.error) for p in points]
+    records["track_length"] = lengths
+    elements = np.empty(len(image_ids), _TRACK_BIN)
+    for field, values in (("image_id", image_ids), ("point2D_idx", idxs)):
+        elements[field] = _fit(values, np.uint32, field, lambda k: point(_owner(lengths, k)[0]))
+    size = _POINT3D_BIN.itemsize
+    starts = _U64.size + np.arange(len(points)) * size + 8 * (np.cumsum(lengths) - lengths)
+    total = _U64.size + len(points) * size + 8 * len(image_ids)
+    out = np.empty(total, np.uint8)
+    fixed = _fixed_parts(starts, size, total)
+    out[fixed] = records.view(np.uint8)
+    out[: _U64.size] = np.frombuffer(_U64.pack(len(points)), np.uint8)
+    fixed[: _U64.size] = True
+    out[~fixed] = elements.view(np.uint8)
+    _write_bytes(path, [out.tobytes()])
+
+
+def read_colmap_rigs_binary(path: str | os.PathLike) -> dict[int, ColmapRig]:
+    """Reads COLMAP's `rigs.bin` into `{rig_id: ColmapRig}` (in file order).
+
+    Per rig: uint32 `rig_id`, uint32 number of sensors, then (if any) the reference sensor as
+    int32 sensor type and uint32 sensor id, and per other sensor its type and id, a uint8
+    `has_pose` and, where it is 1, `sensor_from_rig` as float64 `qw qx qy qz tx ty tz`.
+
+    Raises:
+      ValueError: naming the file and byte offset for a count larger than the file, a
+        truncated record, an unknown sensor type, `has_pose` other than 0 or 1, a non-finite
+        number, a zero quaternion, a repeated rig id or bytes after the last rig.
+    """
+    f = _BinaryFile(path)
+    n = f.count("rigs", _RIG_BIN.size)
+    rigs: dict[int, ColmapRig] = {}
+    for _ in range(n):
+        start = f.offset
+        rig_id, count = f.unpack(_RIG_BIN, "a rig")
+        what = f"rig {rig_id}'s sensors"
+        ref_sensor = None
+        if count > 0:
+            at = f.offset
+            kind, sensor_id = f.unpack(_SENSOR_BIN, what)
+            ref_sensor = (f.sensor_type(kind, at), sensor_id)
+        sensors = []
+        for _ in range(count - 1):
+            at = f.offset
+            kind, sensor_id = f.unpack(_SENSOR_BIN, what)
+            (has_pose,) = f.unpack(_U8, what)
+            if has_pose not in (0, 1):
+                raise f.error(f"has_pose must be 0 or 1, got {has_pose}", f.offset - 1)
+            qvec, tvec = f.pose(what) if has_pose else (None, None)
+            sensors.append(ColmapRigSensor(f.sensor_type(kind, at), sensor_id, qvec, tvec))
+        rig = ColmapRig(rig_id, ref_sensor, tuple(sensors))
+        _insert(rigs, rig_id, rig, _where(path, start), "RIG_ID")
+    f.finish(n, "rigs")
+    return rigs
+
+
+def _sensor_bytes(what: str, sensor_type: str, sensor_id: int) -> bytes:
+    if sensor_type not in _COLMAP_SENSOR_TYPES:
+        raise ValueError(
+            f"{what}: sensor type must be one of {', '.join(_COLMAP_SENSOR_TYPES)}, got "
+            f"{sensor_type!r}"
+        )
+    return _pack(_SENSOR_BIN, what, _COLMAP_SENSOR_TYPES[sensor_type], sensor_id)
+
+
+def write_colmap_rigs_binary(path: str | os.PathLike, rigs) -> None:
+    """Writes `ColmapRig`s (a dict or an iterable) as COLMAP's `rigs.bin`.
+
+    Raises:
+      ValueError: for sensors without a reference sensor, an unknown sensor type, a pose with
+        only one of `qvec` and `tvec`, or an id outside its binary type.
+    """
+    rigs = _records(rigs)
+    chunks = [_U64.pack(len(rigs))]
+    for rig in rigs:
+        what = f"rig {rig.rig_id}"
+        if rig.ref_sensor is None and rig.sensors:
+            raise ValueError(f"{what}: a rig with sensors needs a ref_sensor")
+        count = len(rig.sensors) + (rig.ref_sensor is not None)
+        chunks.append(_pack(_RIG_BIN, what, rig.rig_id, count))
+        if rig.ref_sensor is not None:
+            chunks.append(_sensor_bytes(what, *rig.ref_sensor))
+        for sensor in rig.sensors:
+            pose = _sensor_from_rig(sensor)
+            chunks += [_sensor_bytes(what, sensor.sensor_type, sensor.sensor_id)]
+            chunks += [_U8.pack(0)] if pose is None else [_U8.pack(1), _POSE_BIN.pack(*pose)]
+    _write_bytes(path, chunks)
+
+
+def read_colmap_frames_binary(path: str | os.PathLike) -> dict[int, ColmapFrame]:
+    """Reads COLMAP's `frames.bin` into `{frame_id: ColmapFrame}` (in file order).
+
+    Per frame: uint32 `frame_id`, uint32 `rig_id`, `rig_from_world` as float64
+    `qw qx qy qz tx ty tz`, uint32 number of data ids, then per data id int32 sensor type,
+    uint32 sensor id and uint64 data id.
+
+    Raises:
+      ValueError: naming the file and byte offset for a count larger than the file, a
+        truncated record, an unknown sensor type, a non-finite number, a zero quaternion, a
+        repeated frame id or bytes after the last frame.
+    """
+    f = _BinaryFile(path)
+    n = f.count("frames", _FRAME_BIN.size)
+    frames: dict[int, ColmapFrame] = {}
+    for _ in range(n):
+        start = f.offset
+        frame_id, rig_id, *numbers, count = f.unpack(_FRAME_BIN, "a frame")
+        pose = np.asarray(numbers, dtype=np.float64)
+        _check_finite(path, pose[None], [start + 8])
+        _check_quaternions(path, pose[None, :4], [start + 8])
+        data_ids = []
+        for _ in range(count):
+            at = f.offset
+            kind, sensor_id, data_id = f.unpack(_DATA_ID_BIN, f"frame {frame_id}'s data ids")
+            data_ids.append((f.sensor_type(kind, at), sensor_id, data_id))
+        frame = ColmapFrame(frame_id, rig_id, pose[:4], pose[4:], tuple(data_ids))
+        _insert(frames, frame_id, frame, _where(path, start), "FRAME_ID")
+    f.finish(n, "frames")
+    return frames
+
+
+def write_colmap_frames_binary(path: str | os.PathLike, frames) -> None:
+    """Writes `ColmapFrame`s (a dict or an iterable) as COLMAP's `frames.bin`.
+
+    Raises:
+      ValueError: for an unknown sensor type or an id outside its binary type.
+    """
+    frames = _records(frames)
+    chunks = [_U64.pack(len(frames))]
+    for frame in frames:
+        what = f"frame {frame.frame_id}"
+        pose = _pose(frame.qvec, frame.tvec)
+        chunks.append(
+            _pack(_FRAME_BIN, what, frame.frame_id, frame.rig_id, *pose, len(frame.data_ids))
+        )
+        for sensor_type, sensor_id, data_id in frame.data_ids:
+            sensor = _sensor_bytes(what, sensor_type, sensor_id)
+            chunks += [sensor, _pack(_U64, what, data_id)]
+    _write_bytes(path, chunks)
+
+
+# --- COLMAP model directories
+
+# Each part of a model: its reader and writer of each kind of file.
+_COLMAP_PARTS = {
+    "cameras": {
+        ".txt": (read_colmap_cameras, write_colmap_cameras),
+        ".bin": (read_colmap_cameras_binary, write_colmap_cameras_binary),
+    },
+    "images": {
+        ".txt": (read_colmap_images, write_colmap_images),
+        ".bin": (read_colmap_images_binary, write_colmap_images_binary),
+    },
+    "points3D": {
+        ".txt": (read_colmap_points3D, write_colmap_points3D),
+        ".bin": (read_colmap_points3D_binary, write_colmap_points3D_binary),
+    },
+    "rigs": {
+        ".txt": (read_colmap_rigs, write_colmap_rigs),
+        ".bin": (read_colmap_rigs_binary, write_colmap_rigs_binary),
+    },
+    "frames": {
+        ".txt": (read_colmap_frames, write_colmap_frames),
+        ".bin": (read_colmap_frames_binary, write_colmap_frames_binary),
+    },
+}
+_COLMAP_OPTIONAL = ("rigs", "frames")
+
+
+def read_colmap_model(directory: str | os.PathLike) -> ColmapModel:
+    """Reads a COLMAP model directory: binary (`cameras.bin`, `images.bin`, `points3D.bin`)
+    where `cameras.bin` exists, else text (`cameras.txt`, ...); `rigs` and `frames`
+    (COLMAP 3.12 and later) where their file exists.
+
+    Besides each file's own checks, it checks the parts against each other: each image's
+    camera exists, each keypoint's 3D point exists (or is -1), each track element's image
+    exists and has the keypoint; with rigs and frames, each frame's rig and camera images
+    exist, each image is in a frame, and each camera sensor of a rig exists.
+
+    Raises:
+      FileNotFoundError: naming the directory where neither `cameras.bin` nor `cameras.txt`
+        exists, or a missing `images` or `points3D` file.
+      ValueError: from the file readers (file and line, or file and byte offset), or naming
+        the file and the record for parts that do not fit together.
+    """
+    directory = os.fspath(directory)
+    binary = os.path.exists(os.path.join(directory, "cameras.bin"))
+    suffix = ".bin" if binary else ".txt"
+    if not binary and not os.path.exists(os.path.join(directory, "cameras.txt")):
+        raise FileNotFoundError(
+            f"{directory}: no COLMAP model here (neither cameras.bin nor cameras.txt)"
+        )
+    files = {part: os.path.join(directory, part + suffix) for part in _COLMAP_PARTS}
+    parts = {
+        part: kinds[suffix][0](files[part])
+        for part, kinds in _COLMAP_PARTS.items()
+        if part not in _COLMAP_OPTIONAL or os.path.exists(files[part])
+    }
+    model = ColmapModel(**parts)
+    _check_colmap_model(model, files)
+    return model
+
+
+def write_colmap_model(
+    directory: str | os.PathLike, model: ColmapModel, *, binary: bool = True
+) -> None:
+    """Writes a `ColmapModel` to `directory` (created if needed) as COLMAP's binary files
+    (`cameras.bin`, ...) or, with `binary=False`, its text files; `rigs` and `frames` where
+    they are not None. Other files in the directory are left as they are (and
+    `read_colmap_model` reads the binary files where both kinds are there)."""
+    os.makedirs(directory, exist_ok=True)
+    suffix = ".bin" if binary else ".txt"
+    for part, kinds in _COLMAP_PARTS.items():
+        records = getattr(model, part)
+        if records is not None:
+            kinds[suffix][1](os.path.join(directory, part + suffix), records)
+
+
+def _flat(arrays: list) -> tuple[np.ndarray, np.ndarray]:
+    """`(values, lengths)`: int64 arrays end to end, and the length of each."""
+    lengths = np.array([len(values) for values in arrays], dtype=np.int64)
+    return np.concatenate([np.zeros(0, np.int64), *arrays], dtype=np.int64), lengths
+
+
+def _owner(lengths: np.ndarray, k: int) -> tuple[int, int]:
+    """`(i, j)`: element `k` of arrays end to end (`_flat`) is element `j` of array `i`."""
+    ends = np.cumsum(lengths)
+    i = int(np.searchsorted(ends, k, side="right"))
+    return i, k - int(ends[i] - lengths[i])
+
+
+def _check_colmap_model(model: ColmapModel, files: dict[str, str]) -> None:
+    """`ValueError`s naming the file and record where the parts of a model do not fit: the
+    keypoints and tracks are checked as flat arrays (a model holds millions of them)."""
+    images, points3D = list(model.images.values()), list(model.points3D.values())
+    for image in images:
+        if image.camera_id not in model.cameras:
+            raise ValueError(
+                f"{files['images']}: image {image.image_id} has camera {image.camera_id}, which "
+                f"{files['cameras']} does not have"
+            )
+    # Each keypoint's 3D point.
+    keypoint_ids, counts = _flat([image.point3D_ids for image in images])
+    known = np.fromiter(model.points3D, np.int64, len(points3D))
+    missing = (keypoint_ids != -1) & ~np.isin(keypoint_ids, known)
+    if np.any(missing):
+        k = int(np.argmax(missing))
+        i, j = _owner(counts, k)
+        raise ValueError(
+            f"{files['images']}: image {images[i].image_id}'s keypoint {j} has 3D point "
+            f"{keypoint_ids[k]}, which {files['points3D']} does not have"
+        )
+    # Each track element's image and keypoint.
+    track_images, lengths = _flat([p.image_ids for p in points3D])
+    track_idxs, _ = _flat([p.point2D_idxs for p in points3D])
+    image_ids = np.array([image.image_id for image in images], dtype=np.int64)
+    order = np.argsort(image_ids)
+    at = np.searchsorted(image_ids[order], track_images)
+    found = at < len(images)
+    found[found] = image_ids[order][at[found]] == track_images[found]
+    size = np.zeros_like(track_idxs)
+    size[found] = counts[order][at[found]]
+    bad = ~found | (track_idxs < 0) | (track_idxs >= size)
+    if np.any(bad):
+        k = int(np.argmax(bad))
+        i, j = _owner(lengths, k)
+        where = f"{files['points3D']}: point {points3D[i].point3D_id}'s track element {j}"
+        if not found[k]:
+            raise ValueError(
+                f"{where} has image {track_images[k]}, which {files['images']} does not have"
+            )
+        raise ValueError(
+            f"{where} has keypoint {track_idxs[k]} of image {track_images[k]}, which has "
+            f"{size[k]} keypoints"
+        )
+    _check_colmap_rigs(model, files)
+
+
+def _check_colmap_rigs(model: ColmapModel, files: dict[str, str]) -> None:
+    rigs, frames = model.rigs, model.frames
+    for rig in (rigs or {}).values():
+        sensors = [rig.ref_sensor] if rig.ref_sensor is not None else []
+        for sensor_type, sensor_id in sensors + [(s.sensor_type, s.sensor_id) for s in rig.sensors]:
+            if sensor_type == "CAMERA" and sensor_id not in model.cameras:
+                raise ValueError(
+                    f"{files['rigs']}: rig {rig.rig_id} has camera {sensor_id}, which "
+                    f"{files['cameras']} does not have"
+                )
+    if frames is None:
+        return
+    framed = set()
+    for frame in frames.values():
+        if rigs is not None and frame.rig_id not in rigs:
+            raise ValueError(
+                f"{files['frames']}: frame {frame.frame_id} has rig {frame.rig_id}, which "
+                f"{files['rigs']} does not have"
+            )
+        for sensor_type, _, data_id in frame.data_ids:
+            if sensor_type == "CAMERA":
+                if data_id not in model.images:
+                    raise ValueError(
+                        f"{files['frames']}: frame {frame.frame_id} has image {data_id}, which "
+                        f"{files['images']} does not have"
+                    )
+                framed.add(data_id)
+    for image_id in model.images:
+        if image_id not in framed:
+            raise ValueError(
+                f"{files['images']}: image {image_id} is in no frame of {files['frames']}"
+            )
 
 
 # --- BAL: "Bundle Adjustment in the Large" (Agarwal et al. 2010) ------------------------------

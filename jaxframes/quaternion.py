@@ -10,7 +10,9 @@ from_rotvec = public(_so3.quaternion_from_rotvec)
 from_xyzw = public(_quaternion.from_xyzw)
 multiply = public(_quaternion.multiply)
 normalize = public(_quaternion.normalize)
+power = public(_so3.quaternion_power)
 rotate = public(_quaternion.rotate)
+slerp = public(_so3.quaternion_slerp)
 to_matrix = public(_quaternion.to_matrix)
 to_rotvec = public(_so3.rotvec_from_quaternion)
 to_xyzw = public(_quaternion.to_xyzw)
@@ -23,7 +25,9 @@ __all__ = [
     "from_xyzw",
     "multiply",
     "normalize",
+    "power",
     "rotate",
+    "slerp",
     "to_matrix",
     "to_rotvec",
     "to_xyzw",

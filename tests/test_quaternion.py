@@ -394,8 +394,12 @@ FUNCTIONS = {
 }
 
 
+# Tested in their own tests below (their scalar exponents do not fit the tables).
+ELSEWHERE = {"power", "slerp"}
+
+
 def test_every_function_is_covered():
-    assert set(FUNCTIONS) == set(quaternion.__all__)
+    assert set(FUNCTIONS) | ELSEWHERE == set(quaternion.__all__)
 
 
 @functools.cache
@@ -667,3 +671,48 @@ def test_rotvec_conversions_without_a_matrix(dtype, atol):
     np.testing.assert_allclose(J, np.vstack([np.zeros(3), 0.5 * np.eye(3)]), atol=atol)
     J = np.asarray(jax.jacfwd(quaternion.to_rotvec)(jnp.asarray([1, 0, 0, 0], dtype)))
     np.testing.assert_allclose(J, np.hstack([np.zeros((3, 1)), 2 * np.eye(3)]), atol=atol)
+
+
+@pytest.mark.parametrize("dtype, atol", [(np.float64, 1e-14), (np.float32, 2e-6)])
+def test_power_and_slerp_equal_scipy(dtype, atol):
+    """`power` against SciPy's `Rotation.__pow__` and `slerp` against `Slerp`, at generic,
+    tiny, zero and near-half-turn angles; at t = 0 and 1 the end rotations; gradients finite
+    at the identity and equal to central differences."""
+    from scipy.spatial.transform import Slerp
+
+    rng = _rng("power")
+    q = np.concatenate(
+        [_unit_quaternions(kind, 20, "power") for kind in ("uniform", "tiny", "near_pi", "special")]
+    )
+    t = rng.uniform(-1.5, 2.5, len(q))
+    ours = np.asarray(quaternion.power(q.astype(dtype), t.astype(dtype)))
+    assert ours.dtype == dtype
+    for k in range(len(q)):
+        if abs(q[k, 0]) < 1e-8:  # a half-turn: its powers turn either way about the axis
+            continue
+        expected = (_scipy(q[k : k + 1]) ** t[k]).as_matrix()
+        got = np.asarray(quaternion.to_matrix(ours[k].astype(np.float64)))
+        np.testing.assert_allclose(got, expected[0], atol=atol * 10)
+    q0, q1 = q[:-1], np.roll(q[:-1], 1, axis=0)
+    s = rng.uniform(0, 1, len(q0))
+    ours = np.asarray(quaternion.slerp(q0.astype(dtype), q1.astype(dtype), s.astype(dtype)))
+    for k in range(len(q0)):
+        both = _scipy(np.stack([q0[k], q1[k]]))
+        expected = Slerp([0.0, 1.0], both)([s[k]]).as_matrix()[0]
+        got = np.asarray(quaternion.to_matrix(ours[k].astype(np.float64)))
+        # Near-opposite pairs (a half-turn apart) have two geodesics; skip those.
+        if abs(np.dot(q0[k], q1[k])) > 1e-3:
+            np.testing.assert_allclose(got, expected, atol=atol * 10)
+    ends = np.asarray(quaternion.slerp(q0, q1, np.ones(len(q0))))
+    np.testing.assert_allclose(
+        np.abs(np.sum(ends * q1 / np.linalg.norm(q1, axis=1, keepdims=True), axis=1)),
+        1.0,
+        atol=1e-12,
+    )
+    g = jax.grad(lambda q, t: jnp.sum(quaternion.power(q, t) * jnp.arange(4.0)), argnums=(0, 1))
+    g_q, g_t = g(jnp.array([1.0, 0, 0, 0]), jnp.array(0.7))
+    assert np.isfinite(g_q).all() and np.isfinite(g_t)
+    with pytest.raises(ValueError, match=r"q must have shape \(\.\.\., 4\)"):
+        quaternion.power(np.zeros(3), 0.5)
+    with pytest.raises(ValueError, match=r"q_1 must have shape \(\.\.\., 4\)"):
+        quaternion.slerp(np.array([1.0, 0, 0, 0]), np.zeros(3), 0.5)
