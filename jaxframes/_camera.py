@@ -76,13 +76,23 @@ def _intrinsics_arg(K: jax.Array) -> None:
 #: "opencv": OpenCV's `(k1, k2, p1, p2[, k3[, k4, k5, k6]])` (SIMPLE_RADIAL, RADIAL, OPENCV,
 #:   FULL_OPENCV); "fisheye": Kannala-Brandt `(k1, k2, k3, k4)`, OpenCV's `cv2.fisheye`
 #:   (OPENCV_FISHEYE; SIMPLE_RADIAL_FISHEYE and RADIAL_FISHEYE with the others zero); "fov":
-#:   Devernay and Faugeras' field-of-view model `(omega,)` (FOV).
-DISTORTION_MODELS = {"opencv": (4, 5, 8), "fisheye": (4,), "fov": (1,)}
+#:   Devernay and Faugeras' field-of-view model `(omega,)` (FOV); "division": Fitzgibbon's
+#:   division model `(k,)` (SIMPLE_DIVISION, DIVISION); "eucm": the enhanced unified camera
+#:   model `(alpha, beta)` (EUCM). SIMPLE_FISHEYE and FISHEYE are "fisheye" with zeros.
+DISTORTION_MODELS = {
+    "opencv": (4, 5, 8),
+    "fisheye": (4,),
+    "fov": (1,),
+    "division": (1,),
+    "eucm": (2,),
+}
 
 _MODEL_COEFFICIENTS = {
     "opencv": "OpenCV's k1, k2, p1, p2[, k3[, k4, k5, k6]]",
     "fisheye": "Kannala-Brandt k1, k2, k3, k4",
     "fov": "the field of view omega",
+    "division": "the division coefficient k",
+    "eucm": "alpha, beta",
 }
 
 
@@ -158,7 +168,17 @@ def _radial_factor(model: str, u: jax.Array, c: list[jax.Array]) -> jax.Array:
     """`f(u)` with `xy_d = f(|xy|^2) xy` for the radially symmetric models, `u = |xy|^2`:
     fisheye `theta_d / r` with `theta = atan(r)`, `theta_d = theta (1 + k1 theta^2 + ... + k4
     theta^8)` (Kannala and Brandt 2006; OpenCV's `cv::fisheye`); fov `atan(2 r tan(omega / 2))
-    / (omega r)` (Devernay and Faugeras 2001; COLMAP's FOV)."""
+    / (omega r)` (Devernay and Faugeras 2001; COLMAP's FOV); division `2 / (1 + sqrt(1 - 4 k
+    r^2))`, the distorted radius of Fitzgibbon's `r = r_d / (1 + k r_d^2)` (Fitzgibbon 2001;
+    COLMAP's DIVISION); eucm `1 / (alpha sqrt(beta r^2 + 1) + 1 - alpha)`, the projection
+    `X / (alpha d + (1 - alpha) Z)`, `d = sqrt(beta (X^2 + Y^2) + Z^2)`, in normalised
+    coordinates (Khomutenko et al. 2016; COLMAP's EUCM)."""
+    if model == "division":
+        (k,) = c
+        return 2 / (1 + jnp.sqrt(1 - 4 * k * u))
+    if model == "eucm":
+        alpha, beta = c
+        return 1 / (alpha * jnp.sqrt(beta * u + 1) + 1 - alpha)
     if model == "fisheye":
         a = _atan_ratio(u)  # theta / r
         theta_sq = a * a * u

@@ -128,12 +128,19 @@ _COLMAP_DISTORTION_MODELS = {
     "OPENCV_FISHEYE": "fisheye",
     "SIMPLE_RADIAL_FISHEYE": "fisheye",
     "RADIAL_FISHEYE": "fisheye",
+    "SIMPLE_FISHEYE": "fisheye",
+    "FISHEYE": "fisheye",
     "FOV": "fov",
+    "SIMPLE_DIVISION": "division",
+    "DIVISION": "division",
+    "EUCM": "eucm",
 }
 _COEFFICIENT_NAMES = {
     "opencv": _OPENCV_COEFFICIENTS,
     "fisheye": ("k1", "k2", "k3", "k4"),
     "fov": ("omega",),
+    "division": ("k1",),
+    "eucm": ("alpha", "beta"),
 }
 
 
@@ -148,9 +155,11 @@ def from_colmap_camera(
     are the models with OpenCV's distortion ("opencv"): SIMPLE_PINHOLE, PINHOLE,
     SIMPLE_RADIAL, RADIAL (`k1[, k2]`), OPENCV (`k1, k2, p1, p2`) and FULL_OPENCV (`k1, k2, p1,
     p2, k3, k4, k5, k6`); the Kannala-Brandt fisheye ("fisheye", `k1, k2, k3, k4`):
-    OPENCV_FISHEYE, SIMPLE_RADIAL_FISHEYE and RADIAL_FISHEYE (the absent coefficients zero);
-    and FOV ("fov", `omega`). Computed on the host in float64 (exact for principal points in
-    [1, 2**51) pixels, so `to_colmap_camera` gives the parameters back bit for bit).
+    OPENCV_FISHEYE, SIMPLE_RADIAL_FISHEYE, RADIAL_FISHEYE, SIMPLE_FISHEYE and FISHEYE (the
+    absent coefficients zero); FOV ("fov", `omega`); SIMPLE_DIVISION and DIVISION
+    ("division", `k`); EUCM ("eucm", `alpha, beta`). Computed on the host in float64 (exact
+    for principal points in [1, 2**51) pixels, so `to_colmap_camera` gives the parameters back
+    bit for bit).
 
     Args:
       camera: a `jaxframes.io.ColmapCamera`.
@@ -163,8 +172,8 @@ def from_colmap_camera(
       arrays, and the `camera.DISTORTION_MODELS` name.
 
     Raises:
-      ValueError: for the thin-prism models (not yet supported), or parameters that do not
-        match the model.
+      ValueError: for the thin-prism and equirectangular models (not yet supported), or
+        parameters that do not match the model.
     """
     if camera.model not in _COLMAP_DISTORTION_MODELS:
         raise ValueError(
@@ -191,10 +200,11 @@ def _colmap_intrinsics(model: str, params, xp: Any = np):
     zero, one = xp.zeros_like(fx), xp.ones_like(fx)
     rows = [fx, zero, value["cx"] - 0.5, zero, fy, value["cy"] - 0.5, zero, zero, one]
     K = xp.stack(rows, axis=-1).reshape(fx.shape + (3, 3))
-    given = {("k1" if name == "k" else name): v for name, v in value.items() if name[0] in "kpo"}
-    if not given:
+    given = {("k1" if name == "k" else name): v for name, v in value.items() if name[0] in "kpoab"}
+    distortion_model = _COLMAP_DISTORTION_MODELS[model]
+    if not given and distortion_model == "opencv":
         return K, None
-    names = _COEFFICIENT_NAMES[_COLMAP_DISTORTION_MODELS[model]]
+    names = _COEFFICIENT_NAMES[distortion_model]
     if names is _OPENCV_COEFFICIENTS:
         names = names[: 4 if len(given) <= 4 else 8]
     distortion = xp.stack([given.get(name, zero) for name in names], -1)
@@ -213,9 +223,9 @@ def to_colmap_camera(
     """A COLMAP camera of intrinsics and distortion (inverse of `from_colmap_camera`).
 
     The model is PINHOLE without distortion; for "opencv" OPENCV for 4 coefficients and
-    FULL_OPENCV for 5 or 8 (k4 = k5 = k6 = 0 for 5); OPENCV_FISHEYE for "fisheye" and FOV for
-    "fov". The principal point moves by +0.5 pixel (see `from_colmap_camera`). Needs concrete
-    (not traced) input.
+    FULL_OPENCV for 5 or 8 (k4 = k5 = k6 = 0 for 5); OPENCV_FISHEYE for "fisheye", FOV for
+    "fov", DIVISION for "division" and EUCM for "eucm". The principal point moves by +0.5
+    pixel (see `from_colmap_camera`). Needs concrete (not traced) input.
 
     Raises:
       ValueError: for a non-zero skew (COLMAP's models have none) or a bad shape.
@@ -231,7 +241,9 @@ def to_colmap_camera(
     d = np.asarray(distortion, dtype=np.float64)
     _distortion_arg(d, distortion_model)
     if distortion_model != "opencv":
-        model = "OPENCV_FISHEYE" if distortion_model == "fisheye" else "FOV"
+        model = {"fisheye": "OPENCV_FISHEYE", "fov": "FOV", "division": "DIVISION"}.get(
+            distortion_model, "EUCM"
+        )
         return ColmapCamera(camera_id, model, width, height, np.concatenate([pinhole, d]))
     model = "OPENCV" if len(d) == 4 else "FULL_OPENCV"
     params = np.concatenate([pinhole, d, np.zeros(8 - len(d) if len(d) > 4 else 0)])

@@ -27,6 +27,11 @@ CAMERAS = {
     "SIMPLE_RADIAL_FISHEYE": [380.0, 640.5, 480.5, 0.04],
     "RADIAL_FISHEYE": [380.0, 640.5, 480.5, 0.04, -0.005],
     "FOV": [500.0, 505.0, 640.5, 480.5, 0.9],
+    "SIMPLE_FISHEYE": [380.0, 640.5, 480.5],
+    "FISHEYE": [380.0, 385.0, 640.5, 480.5],
+    "SIMPLE_DIVISION": [600.0, 640.5, 480.5, -0.15],
+    "DIVISION": [600.0, 610.0, 640.5, 480.5, -0.15],
+    "EUCM": [500.0, 505.0, 640.5, 480.5, 0.6, 1.1],
 }
 
 
@@ -209,7 +214,7 @@ def test_refine_with_a_fisheye_reaches_colmaps_optimum():
 
 
 def test_colmap_cameras_convert_both_ways_and_bad_input():
-    for model in ("OPENCV_FISHEYE", "FOV"):
+    for model in ("OPENCV_FISHEYE", "FOV", "DIVISION", "EUCM"):
         _, K, d, distortion_model = _camera(model)
         back = jf.convert.to_colmap_camera(
             K, WIDTH, HEIGHT, distortion=d, distortion_model=distortion_model
