@@ -363,12 +363,12 @@ def _pose_factor(spatial, planar, indices, variable, measurements, information, 
     )
 
 
-def _reprojection_residual(T: jax.Array, X: jax.Array, data) -> jax.Array:
+def _reprojection_residual(T: jax.Array, X: jax.Array, data, model: str = "opencv") -> jax.Array:
     uv, K, distortion = data
-    return _camera._project(K, T[:3, :3] @ X + T[:3, 3], distortion) - uv
+    return _camera._project(K, T[:3, :3] @ X + T[:3, 3], distortion, model) - uv
 
 
-def _reprojection_linearise(T: jax.Array, X: jax.Array, data):
+def _reprojection_linearise(T: jax.Array, X: jax.Array, data, model: str = "opencv"):
     """`(r, [J_T, J_X])` of the reprojection residual. With `P = R X + t`, moving `T` by
     `exp(d)`, `d = (v, omega)`, moves P by `R (v + omega x X)` and X by `e` moves it by
     `R e`; the pixels move by `K_xy D (dxy/dP) dP`, D the distortion's Jacobian."""
@@ -381,7 +381,7 @@ def _reprojection_linearise(T: jax.Array, X: jax.Array, data):
     if distortion is None:
         distorted, D = xy, jnp.eye(2, dtype=P.dtype)
     else:
-        distorted, (j_xx, j_xy, j_yy) = _camera._distort_with_jacobian(xy, distortion)
+        distorted, (j_xx, j_xy, j_yy) = _camera._distort_with_jacobian(xy, distortion, model)
         D = jnp.concatenate([j_xx, j_xy, j_xy, j_yy]).reshape(2, 2)
     r = jnp.where(valid, _camera._pixels_from_normalized(K, distorted) - uv, jnp.nan)
     zero = jnp.zeros((), P.dtype)
@@ -393,6 +393,17 @@ def _reprojection_linearise(T: jax.Array, X: jax.Array, data):
     )
     J_X = K[:2, :2] @ D @ d_xy @ R
     return r, jnp.concatenate([J_X, -J_X @ _so3.hat(X), J_X], axis=-1)
+
+
+# Per lens model, the residual and its linearisation: one function object each, so that a
+# factor's static fields (and the compiled solve) are the same for every call.
+_REPROJECTION = {
+    model: (
+        functools.partial(_reprojection_residual, model=model),
+        functools.partial(_reprojection_linearise, model=model),
+    )
+    for model in _camera.DISTORTION_MODELS
+}
 
 
 def reprojection(
@@ -407,6 +418,7 @@ def reprojection(
     *,
     loss: str = "l2",
     loss_scale: float = 1.0,
+    distortion_model: str = "opencv",
 ) -> Factor:
     """Reprojection factors of calibrated cameras: residual `project(K, T X) - uv` in pixels.
 
@@ -421,9 +433,12 @@ def reprojection(
       pose_rows, point_rows: (m,) the camera and the point of each observation.
       observations: (m, 2) measured pixels.
       K: (3, 3) or (m, 3, 3) intrinsic matrices (held fixed).
-      distortion: None, or (k,) / (m, k) OpenCV coefficients, k in (4, 5, 8).
+      distortion: None, or (k,) / (m, k) coefficients of `distortion_model` (OpenCV's, k in
+        (4, 5, 8), by default).
       information: (m, 2, 2) information matrices in 1 / pixels^2, or None.
       loss, loss_scale: as in `factor` (the scale in whitened pixels).
+      distortion_model: "opencv", "fisheye", "fov", "division" or "eucm" (see
+        `camera.distort`).
 
     Returns:
       The `Factor`.
@@ -436,26 +451,29 @@ def reprojection(
     if K.shape not in ((3, 3), (m, 3, 3)):
         raise ValueError(f"K must have shape (3, 3) or ({m}, 3, 3), got {K.shape}")
     K = jnp.broadcast_to(K, (m, 3, 3))
+    _camera._model_arg(distortion_model)
     if distortion is not None:
         distortion = jnp.asarray(distortion, uv.dtype)
-        if distortion.shape[-1:] not in ((4,), (5,), (8,)) or distortion.shape[:-1] not in (
+        sizes = _camera.DISTORTION_MODELS[distortion_model]
+        if distortion.shape[-1:] not in [(k,) for k in sizes] or distortion.shape[:-1] not in (
             (),
             (m,),
         ):
             raise ValueError(
-                f"distortion must have shape (k,) or ({m}, k), k in (4, 5, 8), got "
-                f"{distortion.shape}"
+                f"distortion must have shape (k,) or ({m}, k), k in {sizes} for the "
+                f"{distortion_model!r} model, got {distortion.shape}"
             )
         distortion = jnp.broadcast_to(distortion, (m, distortion.shape[-1]))
+    residual, linearise = _REPROJECTION[distortion_model]
     return factor(
-        _reprojection_residual,
+        residual,
         (poses, points),
         (pose_rows, point_rows),
         (uv, K, distortion),
         information,
         loss=loss,
         loss_scale=loss_scale,
-        linearise=_reprojection_linearise,
+        linearise=linearise,
     )
 
 

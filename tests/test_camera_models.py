@@ -295,3 +295,33 @@ def test_pnp_ransac_and_covariance_with_a_fisheye():
 
     J = np.asarray(jax.jacfwd(residuals)(jnp.zeros(6)))
     np.testing.assert_allclose(Sigma, np.linalg.inv(J.T @ J), rtol=1e-8, atol=1e-14)
+
+
+def test_lsq_reprojection_with_a_fisheye_equals_refine():
+    """One camera against fixed points through `lsq.reprojection(..., distortion_model=)`: the
+    same optimum as `pose.refine` with the fisheye, and the same residual differentiated by
+    autodiff (`lsq.factor`) instead of the analytic linearisation reaches it too."""
+    rng = np.random.default_rng(5)
+    _, K, k, model = _camera("OPENCV_FISHEYE")
+    T_true = np.asarray(jf.se3.exp(np.array([0.1, 0.2, -0.1, 0.1, -0.05, 0.1])))
+    points_cam = _rays(rng, 60, 80.0)
+    points = np.asarray(jf.apply(np.linalg.inv(T_true), points_cam))
+    pixels = np.array(jf.camera.project(K, points_cam, distortion=k, distortion_model=model))
+    pixels += 0.5 * rng.normal(size=pixels.shape)
+    T0 = T_true @ np.asarray(jf.se3.exp(0.02 * rng.normal(size=6)))
+    rows = (np.zeros(60, np.int64), np.arange(60))
+    f = jf.lsq.reprojection("T", "X", *rows, pixels, K, k, distortion_model=model)
+    values = {"T": T0[None], "X": points}
+    fixed = {"X": np.ones(60, bool)}
+    result = jf.lsq.solve(values, [f], fixed=fixed, step_tolerance=1e-14)
+    refined = jf.pose.refine(
+        K, T0, points, pixels, distortion=k, distortion_model=model, step_tolerance=1e-14
+    )
+    np.testing.assert_allclose(
+        np.asarray(result.values["T"][0]), np.asarray(refined.T_cam_world), atol=1e-9
+    )
+    autodiff = jf.lsq.factor(f.residual, ("T", "X"), rows, f.data)
+    again = jf.lsq.solve(values, [autodiff], fixed=fixed, step_tolerance=1e-14)
+    np.testing.assert_allclose(
+        np.asarray(again.values["T"][0]), np.asarray(result.values["T"][0]), atol=1e-9
+    )
