@@ -41,7 +41,7 @@ def generate(directory: Path, images: int = 12, points: int = 400, seed: int = 0
     rng = np.random.default_rng(seed)
     width, height = 640, 480
     camera = jf.io.ColmapCamera(1, "SIMPLE_RADIAL", width, height, np.array([600, 320, 240, 0.02]))
-    K, distortion = jf.convert.from_colmap_camera(camera)
+    K, distortion, _ = jf.convert.from_colmap_camera(camera)  # OpenCV's model
     angle = 2 * np.pi * np.arange(images) / images
     eye = np.stack([6 * np.cos(angle), 6 * np.sin(angle), 1.5 * np.sin(3 * angle)], -1)
     T_world_cam = np.asarray(jf.camera.look_at(eye, np.zeros(3), np.array([0.0, 0.0, 1.0])))

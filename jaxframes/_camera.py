@@ -78,13 +78,15 @@ def _intrinsics_arg(K: jax.Array) -> None:
 #:   (OPENCV_FISHEYE; SIMPLE_RADIAL_FISHEYE and RADIAL_FISHEYE with the others zero); "fov":
 #:   Devernay and Faugeras' field-of-view model `(omega,)` (FOV); "division": Fitzgibbon's
 #:   division model `(k,)` (SIMPLE_DIVISION, DIVISION); "eucm": the enhanced unified camera
-#:   model `(alpha, beta)` (EUCM). SIMPLE_FISHEYE and FISHEYE are "fisheye" with zeros.
+#:   model `(alpha, beta)` (EUCM); "thin_prism_fisheye": COLMAP's THIN_PRISM_FISHEYE `(k1, k2,
+#:   p1, p2, k3, k4, sx1, sy1)`. SIMPLE_FISHEYE and FISHEYE are "fisheye" with zeros.
 DISTORTION_MODELS = {
     "opencv": (4, 5, 8),
     "fisheye": (4,),
     "fov": (1,),
     "division": (1,),
     "eucm": (2,),
+    "thin_prism_fisheye": (8,),
 }
 
 _MODEL_COEFFICIENTS = {
@@ -93,6 +95,7 @@ _MODEL_COEFFICIENTS = {
     "fov": "the field of view omega",
     "division": "the division coefficient k",
     "eucm": "alpha, beta",
+    "thin_prism_fisheye": "k1, k2, p1, p2, k3, k4, sx1, sy1",
 }
 
 
@@ -189,11 +192,29 @@ def _radial_factor(model: str, u: jax.Array, c: list[jax.Array]) -> jax.Array:
     return _atan_ratio(u * (omega * ratio) ** 2) * ratio
 
 
+def _thin_prism_fisheye(xy: jax.Array, c: list[jax.Array]) -> jax.Array:
+    """COLMAP's THIN_PRISM_FISHEYE (Weng et al. 1992's thin prism on the equidistant fisheye):
+    `(u, v) = theta xy / r`, `theta = atan(r)`, then OpenCV's radial and tangential terms in
+    `theta^2 = u^2 + v^2` (radial `k1 theta^2 + ... + k4 theta^8`) and the thin prism `(sx1,
+    sy1) theta^2`."""
+    k1, k2, p1, p2, k3, k4, sx1, sy1 = c
+    x, y = xy[..., 0:1], xy[..., 1:2]
+    a = _atan_ratio(x * x + y * y)  # theta / r
+    u, v = a * x, a * y
+    t2 = u * u + v * v
+    radial = t2 * (k1 + t2 * (k2 + t2 * (k3 + t2 * k4)))
+    du = u * radial + 2 * p1 * u * v + p2 * (t2 + 2 * u * u) + sx1 * t2
+    dv = v * radial + 2 * p2 * u * v + p1 * (t2 + 2 * v * v) + sy1 * t2
+    return jnp.concatenate([u + du, v + dv], axis=-1)
+
+
 def _distort_with_jacobian(xy: jax.Array, distortion: jax.Array, model: str = "opencv"):
-    """Distorted coordinates and the entries `(j_xx, j_xy, j_yy)` of their 2x2 Jacobian.
+    """Distorted coordinates and the entries `(j_xx, j_xy, j_yx, j_yy)` of their 2x2 Jacobian,
+    `j_ab = d a_d / d b`.
 
     For the radially symmetric models `xy_d = f(u) xy`, `u = |xy|^2`, the Jacobian `f I + 2
-    f'(u) xy xy^T` is symmetric; `f'` comes by forward-mode autodiff of `_radial_factor`.
+    f'(u) xy xy^T` is symmetric; `f'` comes by forward-mode autodiff of `_radial_factor`. The
+    thin prism's is not symmetric; its two columns come by forward-mode autodiff.
 
     The Jacobian of OpenCV's model is symmetric (`d x_d / d y == d y_d / d x`):
     `j_xx = rad + 2 x^2 rad' + 2 p1 y + 6 p2 x`, `j_xy = 2 x y rad' + 2 p1 x + 2 p2 y`,
@@ -201,12 +222,22 @@ def _distort_with_jacobian(xy: jax.Array, distortion: jax.Array, model: str = "o
     factor with respect to `r2`. Entries have a trailing unit axis.
     """
     x, y = xy[..., 0:1], xy[..., 1:2]
+    if model == "thin_prism_fisheye":
+        c = [distortion[..., i : i + 1] for i in range(8)]
+
+        def distorted_of(xy):
+            return _thin_prism_fisheye(xy, c)
+
+        unit = jnp.zeros_like(xy)
+        distorted, d_x = jax.jvp(distorted_of, (xy,), (unit.at[..., 0].set(1),))
+        _, d_y = jax.jvp(distorted_of, (xy,), (unit.at[..., 1].set(1),))
+        return distorted, (d_x[..., 0:1], d_y[..., 0:1], d_x[..., 1:2], d_y[..., 1:2])
     if model != "opencv":
         coefficients = [distortion[..., i : i + 1] for i in range(distortion.shape[-1])]
         u = x * x + y * y
         f, df = jax.jvp(lambda u: _radial_factor(model, u, coefficients), (u,), (jnp.ones_like(u),))
         g = 2 * df
-        jacobian = (f + g * x * x, g * x * y, f + g * y * y)
+        jacobian = (f + g * x * x, g * x * y, g * x * y, f + g * y * y)
         return jnp.concatenate([f * x, f * y], axis=-1), jacobian
     k1, k2, p1, p2, k3, k4, k5, k6 = _padded_coefficients(distortion)
     r2 = x * x + y * y
@@ -221,7 +252,7 @@ def _distort_with_jacobian(xy: jax.Array, distortion: jax.Array, model: str = "o
     j_xx = radial + 2 * x * x * d_radial + 2 * p1 * y + 6 * p2 * x
     j_xy = 2 * x * y * d_radial + 2 * p1 * x + 2 * p2 * y
     j_yy = radial + 2 * y * y * d_radial + 6 * p1 * y + 2 * p2 * x
-    return jnp.concatenate([xd, yd], axis=-1), (j_xx, j_xy, j_yy)
+    return jnp.concatenate([xd, yd], axis=-1), (j_xx, j_xy, j_xy, j_yy)
 
 
 def undistort(
@@ -268,12 +299,12 @@ def _undistort(
     return _newton_undistort(target, coefficients, iterations, model)
 
 
-def _solve_symmetric_2x2(jacobian, r: jax.Array) -> jax.Array:
-    """`J^-1 r` for the symmetric Jacobian entries `(j_xx, j_xy, j_yy)` of `_distort`."""
-    j_xx, j_xy, j_yy = jacobian
+def _solve_2x2(jacobian, r: jax.Array) -> jax.Array:
+    """`J^-1 r` for the Jacobian entries `(j_xx, j_xy, j_yx, j_yy)` of `_distort`."""
+    j_xx, j_xy, j_yx, j_yy = jacobian
     r_x, r_y = r[..., 0:1], r[..., 1:2]
-    det = j_xx * j_yy - j_xy * j_xy
-    return jnp.concatenate([j_yy * r_x - j_xy * r_y, j_xx * r_y - j_xy * r_x], axis=-1) / det
+    det = j_xx * j_yy - j_xy * j_yx
+    return jnp.concatenate([j_yy * r_x - j_xy * r_y, j_xx * r_y - j_yx * r_x], axis=-1) / det
 
 
 @functools.partial(jax.custom_jvp, nondiff_argnums=(2, 3))
@@ -284,7 +315,7 @@ def _newton_undistort(
     xy = target
     for _ in range(iterations):
         distorted, jacobian = _distort_with_jacobian(xy, coefficients, model)
-        xy = xy - _solve_symmetric_2x2(jacobian, distorted - target)
+        xy = xy - _solve_2x2(jacobian, distorted - target)
     return xy
 
 
@@ -299,7 +330,7 @@ def _newton_undistort_jvp(iterations, model, primals, tangents):
     xy = _newton_undistort(target, coefficients, iterations, model)
     _, jacobian = _distort_with_jacobian(xy, coefficients, model)
     _, d_distorted = jax.jvp(lambda c: _distort(xy, c, model), (coefficients,), (d_coefficients,))
-    return xy, _solve_symmetric_2x2(jacobian, d_target - d_distorted)
+    return xy, _solve_2x2(jacobian, d_target - d_distorted)
 
 
 def in_front(points_cam: ArrayLike) -> jax.Array:

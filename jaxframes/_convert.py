@@ -134,6 +134,7 @@ _COLMAP_DISTORTION_MODELS = {
     "SIMPLE_DIVISION": "division",
     "DIVISION": "division",
     "EUCM": "eucm",
+    "THIN_PRISM_FISHEYE": "thin_prism_fisheye",
 }
 _COEFFICIENT_NAMES = {
     "opencv": _OPENCV_COEFFICIENTS,
@@ -141,6 +142,7 @@ _COEFFICIENT_NAMES = {
     "fov": ("omega",),
     "division": ("k1",),
     "eucm": ("alpha", "beta"),
+    "thin_prism_fisheye": ("k1", "k2", "p1", "p2", "k3", "k4", "sx1", "sy1"),
 }
 
 
@@ -200,7 +202,7 @@ def _colmap_intrinsics(model: str, params, xp: Any = np):
     zero, one = xp.zeros_like(fx), xp.ones_like(fx)
     rows = [fx, zero, value["cx"] - 0.5, zero, fy, value["cy"] - 0.5, zero, zero, one]
     K = xp.stack(rows, axis=-1).reshape(fx.shape + (3, 3))
-    given = {("k1" if name == "k" else name): v for name, v in value.items() if name[0] in "kpoab"}
+    given = {("k1" if name == "k" else name): v for name, v in value.items() if name[0] in "kpoabs"}
     distortion_model = _COLMAP_DISTORTION_MODELS[model]
     if not given and distortion_model == "opencv":
         return K, None
@@ -241,9 +243,13 @@ def to_colmap_camera(
     d = np.asarray(distortion, dtype=np.float64)
     _distortion_arg(d, distortion_model)
     if distortion_model != "opencv":
-        model = {"fisheye": "OPENCV_FISHEYE", "fov": "FOV", "division": "DIVISION"}.get(
-            distortion_model, "EUCM"
-        )
+        model = {
+            "fisheye": "OPENCV_FISHEYE",
+            "fov": "FOV",
+            "division": "DIVISION",
+            "eucm": "EUCM",
+            "thin_prism_fisheye": "THIN_PRISM_FISHEYE",
+        }[distortion_model]
         return ColmapCamera(camera_id, model, width, height, np.concatenate([pinhole, d]))
     model = "OPENCV" if len(d) == 4 else "FULL_OPENCV"
     params = np.concatenate([pinhole, d, np.zeros(8 - len(d) if len(d) > 4 else 0)])

@@ -381,8 +381,8 @@ def _reprojection_linearise(T: jax.Array, X: jax.Array, data, model: str = "open
     if distortion is None:
         distorted, D = xy, jnp.eye(2, dtype=P.dtype)
     else:
-        distorted, (j_xx, j_xy, j_yy) = _camera._distort_with_jacobian(xy, distortion, model)
-        D = jnp.concatenate([j_xx, j_xy, j_xy, j_yy]).reshape(2, 2)
+        distorted, jacobian = _camera._distort_with_jacobian(xy, distortion, model)
+        D = jnp.concatenate(jacobian).reshape(2, 2)
     r = jnp.where(valid, _camera._pixels_from_normalized(K, distorted) - uv, jnp.nan)
     zero = jnp.zeros((), P.dtype)
     d_xy = jnp.stack(

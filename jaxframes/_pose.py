@@ -223,7 +223,7 @@ class _Residuals:
       in_front: whether the point lies in front of the camera.
       inv_z: `1 / z` of the point in camera coordinates (1 behind the camera).
       x, y: the normalised image coordinates.
-      distortion_jacobian: `(d x_d / d x, d x_d / d y = d y_d / d x, d y_d / d y)` of the
+      distortion_jacobian: `(d x_d / d x, d x_d / d y, d y_d / d x, d y_d / d y)` of the
         distortion, or None without distortion.
       ru, rv: the residual `project(K, T p_i) - u_i`, pixels (0 behind the camera).
       squared: `|r_i|^2`.
@@ -236,7 +236,7 @@ class _Residuals:
     inv_z: jax.Array
     x: jax.Array
     y: jax.Array
-    distortion_jacobian: tuple[jax.Array, jax.Array, jax.Array] | None
+    distortion_jacobian: tuple[jax.Array, jax.Array, jax.Array, jax.Array] | None
     ru: jax.Array
     rv: jax.Array
     squared: jax.Array
@@ -259,11 +259,12 @@ def _residuals(problem: _Problem, R: jax.Array, t: jax.Array, options: _Options)
     jacobian = None
     if problem.distortion is not None:
         xy = jnp.stack([x, y], axis=-1)
-        xy_d, (j_xx, j_xy, j_yy) = _distort_with_jacobian(
+        xy_d, entries = _distort_with_jacobian(
             xy, problem.distortion[:, None, :], options.distortion_model
         )
         xd, yd = xy_d[..., 0], xy_d[..., 1]
-        jacobian = (j_xx[..., 0], j_xy[..., 0], j_yy[..., 0])
+        j_xx, j_xy, j_yx, j_yy = (j[..., 0] for j in entries)
+        jacobian = (j_xx, j_xy, j_yx, j_yy)
     else:
         xd, yd = x, y
     ru = jnp.where(in_front, fx * xd + s * yd + cx - problem.u, 0.0)
@@ -331,9 +332,9 @@ def _linearise(problem: _Problem, R: jax.Array, t: jax.Array, options: _Options)
     # d (u, v) / d (x_d, y_d) = [[fx, s], [0, fy]]; d (x_d, y_d) / d (x, y) = J_dist;
     # d (x, y) / d p_cam = [[1/z, 0, -x/z], [0, 1/z, -y/z]].
     if r.distortion_jacobian is not None:
-        j_xx, j_xy, j_yy = r.distortion_jacobian
-        a_xx, a_xy = fx * j_xx + s * j_xy, fx * j_xy + s * j_yy
-        a_yx, a_yy = fy * j_xy, fy * j_yy
+        j_xx, j_xy, j_yx, j_yy = r.distortion_jacobian
+        a_xx, a_xy = fx * j_xx + s * j_yx, fx * j_xy + s * j_yy
+        a_yx, a_yy = fy * j_yx, fy * j_yy
     else:
         a_xx, a_xy, a_yx, a_yy = fx, s, jnp.zeros_like(fy), fy
     rows = []

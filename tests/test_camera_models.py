@@ -32,6 +32,20 @@ CAMERAS = {
     "SIMPLE_DIVISION": [600.0, 640.5, 480.5, -0.15],
     "DIVISION": [600.0, 610.0, 640.5, 480.5, -0.15],
     "EUCM": [500.0, 505.0, 640.5, 480.5, 0.6, 1.1],
+    "THIN_PRISM_FISHEYE": [
+        380.0,
+        385.0,
+        640.5,
+        480.5,
+        0.05,
+        -0.01,
+        1e-3,
+        -2e-3,
+        2e-3,
+        -1e-4,
+        1e-3,
+        -5e-4,
+    ],
 }
 
 
@@ -68,7 +82,7 @@ def test_projection_and_unprojection_equal_colmap(model):
     agrees with it within COLMAP's own iteration tolerance."""
     rng = np.random.default_rng(0)
     colmap, K, distortion, distortion_model = _camera(model)
-    wide = distortion_model == "fisheye"
+    wide = distortion_model in ("fisheye", "thin_prism_fisheye")
     points = _rays(rng, 5000, 89.0 if wide else 60.0)
     ours = np.asarray(
         jf.camera.project(K, points, distortion=distortion, distortion_model=distortion_model)
@@ -137,7 +151,14 @@ def test_fisheye_equals_opencv_fisheye():
 
 @pytest.mark.parametrize("dtype", [np.float64, np.float32])
 @pytest.mark.parametrize(
-    "model, coefficients", [("fisheye", [0.05, -0.01, 2e-3, -1e-4]), ("fov", [0.9])]
+    "model, coefficients",
+    [
+        ("fisheye", [0.05, -0.01, 2e-3, -1e-4]),
+        ("fov", [0.9]),
+        ("division", [-0.15]),
+        ("eucm", [0.6, 1.1]),
+        ("thin_prism_fisheye", [0.05, -0.01, 1e-3, -2e-3, 2e-3, -1e-4, 1e-3, -5e-4]),
+    ],
 )
 def test_undistort_converges_with_finite_gradients(model, coefficients, dtype):
     """Newton's undistortion reaches the dtype's precision in float32 and float64, at the
@@ -214,7 +235,7 @@ def test_refine_with_a_fisheye_reaches_colmaps_optimum():
 
 
 def test_colmap_cameras_convert_both_ways_and_bad_input():
-    for model in ("OPENCV_FISHEYE", "FOV", "DIVISION", "EUCM"):
+    for model in ("OPENCV_FISHEYE", "FOV", "DIVISION", "EUCM", "THIN_PRISM_FISHEYE"):
         _, K, d, distortion_model = _camera(model)
         back = jf.convert.to_colmap_camera(
             K, WIDTH, HEIGHT, distortion=d, distortion_model=distortion_model

@@ -132,8 +132,8 @@ def test_colmap_camera_moves_the_principal_point_half_a_pixel(model, params, dis
 def test_colmap_camera_errors():
     from jaxframes.io import ColmapCamera
 
-    camera = ColmapCamera(7, "THIN_PRISM_FISHEYE", 640, 480, np.ones(12))
-    with pytest.raises(ValueError, match=r"camera 7: COLMAP model THIN_PRISM_FISHEYE is not"):
+    camera = ColmapCamera(7, "RAD_TAN_THIN_PRISM_FISHEYE", 640, 480, np.ones(16))
+    with pytest.raises(ValueError, match=r"camera 7: COLMAP model RAD_TAN_THIN_PRISM_FISHEYE is"):
         cv.from_colmap_camera(camera)
     short = ColmapCamera(8, "OPENCV", 640, 480, np.ones(7))
     with pytest.raises(ValueError, match=r"OPENCV has parameters fx, fy, cx, cy, k1, k2, p1, p2"):
