@@ -79,7 +79,8 @@ def _intrinsics_arg(K: jax.Array) -> None:
 #:   Devernay and Faugeras' field-of-view model `(omega,)` (FOV); "division": Fitzgibbon's
 #:   division model `(k,)` (SIMPLE_DIVISION, DIVISION); "eucm": the enhanced unified camera
 #:   model `(alpha, beta)` (EUCM); "thin_prism_fisheye": COLMAP's THIN_PRISM_FISHEYE `(k1, k2,
-#:   p1, p2, k3, k4, sx1, sy1)`. SIMPLE_FISHEYE and FISHEYE are "fisheye" with zeros.
+#:   p1, p2, k3, k4, sx1, sy1)`; "rad_tan_thin_prism_fisheye": COLMAP's RAD_TAN_THIN_PRISM_FISHEYE
+#:   `(k0, ..., k5, p0, p1, s0, ..., s3)`. SIMPLE_FISHEYE and FISHEYE are "fisheye" with zeros.
 DISTORTION_MODELS = {
     "opencv": (4, 5, 8),
     "fisheye": (4,),
@@ -87,6 +88,7 @@ DISTORTION_MODELS = {
     "division": (1,),
     "eucm": (2,),
     "thin_prism_fisheye": (8,),
+    "rad_tan_thin_prism_fisheye": (12,),
 }
 
 _MODEL_COEFFICIENTS = {
@@ -96,6 +98,7 @@ _MODEL_COEFFICIENTS = {
     "division": "the division coefficient k",
     "eucm": "alpha, beta",
     "thin_prism_fisheye": "k1, k2, p1, p2, k3, k4, sx1, sy1",
+    "rad_tan_thin_prism_fisheye": "k0, k1, k2, k3, k4, k5, p0, p1, s0, s1, s2, s3",
 }
 
 
@@ -208,13 +211,39 @@ def _thin_prism_fisheye(xy: jax.Array, c: list[jax.Array]) -> jax.Array:
     return jnp.concatenate([u + du, v + dv], axis=-1)
 
 
+def _rad_tan_thin_prism_fisheye(xy: jax.Array, c: list[jax.Array]) -> jax.Array:
+    """COLMAP's RAD_TAN_THIN_PRISM_FISHEYE (Meta's Project Aria model): the Kannala-Brandt
+    radius `theta_d = theta (1 + k0 theta^2 + ... + k5 theta^12)`, `(u, v) = theta_d xy / r`,
+    then with `s = u^2 + v^2` the tangential terms `(p0 (s + 2 u^2) + 2 p1 u v, 2 p0 u v + p1
+    (s + 2 v^2))` and the thin prism `(s0 s + s1 s^2, s2 s + s3 s^2)`."""
+    x, y = xy[..., 0:1], xy[..., 1:2]
+    a = _atan_ratio(x * x + y * y)  # theta / r
+    t2 = a * a * (x * x + y * y)
+    radial = 1.0
+    for k in reversed(c[:6]):
+        radial = 1.0 + t2 * (k + (radial - 1.0))
+    u, v = a * radial * x, a * radial * y
+    p0, p1, s0, s1, s2, s3 = c[6:]
+    s = u * u + v * v
+    du = p0 * (s + 2 * u * u) + 2 * p1 * u * v + s * (s0 + s * s1)
+    dv = 2 * p0 * u * v + p1 * (s + 2 * v * v) + s * (s2 + s * s3)
+    return jnp.concatenate([u + du, v + dv], axis=-1)
+
+
+# The lens models that are not radially symmetric, and their distortion functions.
+_GENERAL_MODELS = {
+    "thin_prism_fisheye": _thin_prism_fisheye,
+    "rad_tan_thin_prism_fisheye": _rad_tan_thin_prism_fisheye,
+}
+
+
 def _distort_with_jacobian(xy: jax.Array, distortion: jax.Array, model: str = "opencv"):
     """Distorted coordinates and the entries `(j_xx, j_xy, j_yx, j_yy)` of their 2x2 Jacobian,
     `j_ab = d a_d / d b`.
 
     For the radially symmetric models `xy_d = f(u) xy`, `u = |xy|^2`, the Jacobian `f I + 2
     f'(u) xy xy^T` is symmetric; `f'` comes by forward-mode autodiff of `_radial_factor`. The
-    thin prism's is not symmetric; its two columns come by forward-mode autodiff.
+    thin prisms' are not symmetric; their two columns come by forward-mode autodiff.
 
     The Jacobian of OpenCV's model is symmetric (`d x_d / d y == d y_d / d x`):
     `j_xx = rad + 2 x^2 rad' + 2 p1 y + 6 p2 x`, `j_xy = 2 x y rad' + 2 p1 x + 2 p2 y`,
@@ -222,11 +251,11 @@ def _distort_with_jacobian(xy: jax.Array, distortion: jax.Array, model: str = "o
     factor with respect to `r2`. Entries have a trailing unit axis.
     """
     x, y = xy[..., 0:1], xy[..., 1:2]
-    if model == "thin_prism_fisheye":
-        c = [distortion[..., i : i + 1] for i in range(8)]
+    if model in _GENERAL_MODELS:
+        c = [distortion[..., i : i + 1] for i in range(distortion.shape[-1])]
 
         def distorted_of(xy):
-            return _thin_prism_fisheye(xy, c)
+            return _GENERAL_MODELS[model](xy, c)
 
         unit = jnp.zeros_like(xy)
         distorted, d_x = jax.jvp(distorted_of, (xy,), (unit.at[..., 0].set(1),))

@@ -135,6 +135,7 @@ _COLMAP_DISTORTION_MODELS = {
     "DIVISION": "division",
     "EUCM": "eucm",
     "THIN_PRISM_FISHEYE": "thin_prism_fisheye",
+    "RAD_TAN_THIN_PRISM_FISHEYE": "rad_tan_thin_prism_fisheye",
 }
 _COEFFICIENT_NAMES = {
     "opencv": _OPENCV_COEFFICIENTS,
@@ -143,6 +144,9 @@ _COEFFICIENT_NAMES = {
     "division": ("k1",),
     "eucm": ("alpha", "beta"),
     "thin_prism_fisheye": ("k1", "k2", "p1", "p2", "k3", "k4", "sx1", "sy1"),
+    "rad_tan_thin_prism_fisheye": tuple(
+        f"{name}{i}" for name, count in (("k", 6), ("p", 2), ("s", 4)) for i in range(count)
+    ),
 }
 
 
@@ -249,6 +253,7 @@ def to_colmap_camera(
             "division": "DIVISION",
             "eucm": "EUCM",
             "thin_prism_fisheye": "THIN_PRISM_FISHEYE",
+            "rad_tan_thin_prism_fisheye": "RAD_TAN_THIN_PRISM_FISHEYE",
         }[distortion_model]
         return ColmapCamera(camera_id, model, width, height, np.concatenate([pinhole, d]))
     model = "OPENCV" if len(d) == 4 else "FULL_OPENCV"

@@ -32,6 +32,19 @@ CAMERAS = {
     "SIMPLE_DIVISION": [600.0, 640.5, 480.5, -0.15],
     "DIVISION": [600.0, 610.0, 640.5, 480.5, -0.15],
     "EUCM": [500.0, 505.0, 640.5, 480.5, 0.6, 1.1],
+    "RAD_TAN_THIN_PRISM_FISHEYE": [
+        380.0,
+        385.0,
+        640.5,
+        480.5,
+        0.05,
+        -0.01,
+        2e-3,
+        -1e-4,
+        1e-5,
+        -1e-6,
+    ]
+    + [1e-3, -2e-3, 3e-3, -1e-3, 2e-3, 5e-4],
     "THIN_PRISM_FISHEYE": [
         380.0,
         385.0,
@@ -82,7 +95,7 @@ def test_projection_and_unprojection_equal_colmap(model):
     agrees with it within COLMAP's own iteration tolerance."""
     rng = np.random.default_rng(0)
     colmap, K, distortion, distortion_model = _camera(model)
-    wide = distortion_model in ("fisheye", "thin_prism_fisheye")
+    wide = "fisheye" in distortion_model
     points = _rays(rng, 5000, 89.0 if wide else 60.0)
     ours = np.asarray(
         jf.camera.project(K, points, distortion=distortion, distortion_model=distortion_model)
@@ -158,6 +171,10 @@ def test_fisheye_equals_opencv_fisheye():
         ("division", [-0.15]),
         ("eucm", [0.6, 1.1]),
         ("thin_prism_fisheye", [0.05, -0.01, 1e-3, -2e-3, 2e-3, -1e-4, 1e-3, -5e-4]),
+        (
+            "rad_tan_thin_prism_fisheye",
+            [0.05, -0.01, 2e-3, -1e-4, 1e-5, -1e-6, 1e-3, -2e-3] + [3e-3, -1e-3, 2e-3, 5e-4],
+        ),
     ],
 )
 def test_undistort_converges_with_finite_gradients(model, coefficients, dtype):
@@ -235,7 +252,14 @@ def test_refine_with_a_fisheye_reaches_colmaps_optimum():
 
 
 def test_colmap_cameras_convert_both_ways_and_bad_input():
-    for model in ("OPENCV_FISHEYE", "FOV", "DIVISION", "EUCM", "THIN_PRISM_FISHEYE"):
+    for model in (
+        "OPENCV_FISHEYE",
+        "FOV",
+        "DIVISION",
+        "EUCM",
+        "THIN_PRISM_FISHEYE",
+        "RAD_TAN_THIN_PRISM_FISHEYE",
+    ):
         _, K, d, distortion_model = _camera(model)
         back = jf.convert.to_colmap_camera(
             K, WIDTH, HEIGHT, distortion=d, distortion_model=distortion_model

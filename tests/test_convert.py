@@ -132,8 +132,8 @@ def test_colmap_camera_moves_the_principal_point_half_a_pixel(model, params, dis
 def test_colmap_camera_errors():
     from jaxframes.io import ColmapCamera
 
-    camera = ColmapCamera(7, "RAD_TAN_THIN_PRISM_FISHEYE", 640, 480, np.ones(16))
-    with pytest.raises(ValueError, match=r"camera 7: COLMAP model RAD_TAN_THIN_PRISM_FISHEYE is"):
+    camera = ColmapCamera(7, "EQUIRECTANGULAR", 640, 480, np.array([640.0, 480.0]))
+    with pytest.raises(ValueError, match=r"camera 7: COLMAP model EQUIRECTANGULAR is not"):
         cv.from_colmap_camera(camera)
     short = ColmapCamera(8, "OPENCV", 640, 480, np.ones(7))
     with pytest.raises(ValueError, match=r"OPENCV has parameters fx, fy, cx, cy, k1, k2, p1, p2"):
