@@ -30,6 +30,8 @@ from ._validation import HostOrDeviceArray, align_batch, as_float_arrays, check_
 
 __all__ = [
     "DISTORTION_MODELS",
+    "equirectangular_project",
+    "equirectangular_unproject",
     "intrinsics",
     "project",
     "unproject",
@@ -360,6 +362,57 @@ def _newton_undistort_jvp(iterations, model, primals, tangents):
     _, jacobian = _distort_with_jacobian(xy, coefficients, model)
     _, d_distorted = jax.jvp(lambda c: _distort(xy, c, model), (coefficients,), (d_coefficients,))
     return xy, _solve_2x2(jacobian, d_target - d_distorted)
+
+
+def _equirectangular_size(size: ArrayLike, like: jax.Array, name: str) -> jax.Array:
+    (size,) = as_float_arrays(size=size)
+    check_trailing_shape(size, "size", (2,))
+    return align_batch((size, 1, "size"), (like, 1, name))[0].astype(like.dtype)
+
+
+def equirectangular_project(size: ArrayLike, points_cam: ArrayLike) -> jax.Array:
+    """Pixels of directions on an equirectangular (360 degree) image, COLMAP's EQUIRECTANGULAR:
+    `u = (lon / (2 pi) + 1/2) w - 1/2`, `v = (lat / pi + 1/2) h - 1/2`, `lon = atan2(X, Z)`,
+    `lat = atan2(Y, sqrt(X^2 + Z^2))` (x right, y down, z forward; pixel (0, 0) the centre of
+    the top-left pixel, COLMAP's pixels minus 0.5).
+
+    Args:
+      size: (..., 2) the panorama's `(w, h)` in pixels (COLMAP's two parameters).
+      points_cam: (..., 3) points or directions in the camera frame, any distance (behind the
+        camera too); leading axes broadcast against `size`.
+
+    Returns:
+      (..., 2) pixels; the origin has none (NaN-free but meaningless: (w, h) / 2 - 1/2).
+    """
+    (points_cam,) = as_float_arrays(points_cam=points_cam)
+    check_trailing_shape(points_cam, "points_cam", (3,))
+    size = _equirectangular_size(size, points_cam, "points_cam")
+    x, y, z = points_cam[..., 0], points_cam[..., 1], points_cam[..., 2]
+    lon = jnp.arctan2(x, z)
+    lat = jnp.arctan2(y, jnp.sqrt(x * x + z * z))
+    u = (lon / (2 * jnp.pi) + 0.5) * size[..., 0] - 0.5
+    v = (lat / jnp.pi + 0.5) * size[..., 1] - 0.5
+    return jnp.stack([u, v], axis=-1)
+
+
+def equirectangular_unproject(size: ArrayLike, pixels: ArrayLike) -> jax.Array:
+    """Unit camera-frame rays of equirectangular pixels, the inverse of
+    `equirectangular_project`: `(cos(lat) sin(lon), sin(lat), cos(lat) cos(lon))`.
+
+    Args:
+      size: (..., 2) the panorama's `(w, h)` in pixels.
+      pixels: (..., 2) pixels; leading axes broadcast against `size`.
+
+    Returns:
+      (..., 3) unit rays.
+    """
+    (pixels,) = as_float_arrays(pixels=pixels)
+    check_trailing_shape(pixels, "pixels", (2,))
+    size = _equirectangular_size(size, pixels, "pixels")
+    lon = ((pixels[..., 0] + 0.5) / size[..., 0] - 0.5) * (2 * jnp.pi)
+    lat = ((pixels[..., 1] + 0.5) / size[..., 1] - 0.5) * jnp.pi
+    c = jnp.cos(lat)
+    return jnp.stack([c * jnp.sin(lon), jnp.sin(lat), c * jnp.cos(lon)], axis=-1)
 
 
 def in_front(points_cam: ArrayLike) -> jax.Array:

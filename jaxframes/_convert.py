@@ -182,9 +182,15 @@ def from_colmap_camera(
         parameters that do not match the model.
     """
     if camera.model not in _COLMAP_DISTORTION_MODELS:
+        hint = (
+            " (an EQUIRECTANGULAR camera is not a pinhole: camera.equirectangular_project with "
+            "its params (w, h))"
+            if camera.model == "EQUIRECTANGULAR"
+            else ""
+        )
         raise ValueError(
             f"camera {camera.camera_id}: COLMAP model {camera.model} is not supported; "
-            f"supported: {', '.join(_COLMAP_DISTORTION_MODELS)}"
+            f"supported: {', '.join(_COLMAP_DISTORTION_MODELS)}{hint}"
         )
     names = _COLMAP_MODEL_PARAMS[camera.model]
     params = np.asarray(camera.params, dtype=np.float64)

@@ -4,6 +4,8 @@ from . import _camera
 from ._camera import DISTORTION_MODELS as DISTORTION_MODELS
 from ._jit import public
 
+equirectangular_project = public(_camera.equirectangular_project)
+equirectangular_unproject = public(_camera.equirectangular_unproject)
 distort = public(_camera.distort, static_argnames=("distortion_model",))
 in_front = public(_camera.in_front)
 intrinsics = public(_camera.intrinsics)
@@ -20,6 +22,8 @@ unproject = public(_camera.unproject, static_argnames=("distortion_model",))
 __all__ = [
     "DISTORTION_MODELS",
     "distort",
+    "equirectangular_project",
+    "equirectangular_unproject",
     "in_front",
     "intrinsics",
     "look_at",

@@ -370,3 +370,29 @@ def test_lsq_reprojection_with_a_fisheye_equals_refine():
     np.testing.assert_allclose(
         np.asarray(again.values["T"][0]), np.asarray(result.values["T"][0]), atol=1e-9
     )
+
+
+@pytest.mark.parametrize("dtype", [np.float64, np.float32])
+def test_equirectangular_equals_colmap(dtype):
+    """`camera.equirectangular_project` equals COLMAP's EQUIRECTANGULAR `img_from_cam` (minus
+    its half pixel) to 1e-9 px over the whole sphere, behind the camera too; unprojection
+    gives the unit rays back and COLMAP's `cam_from_img` where it has one (in front)."""
+    rng = np.random.default_rng(6)
+    size = np.array([2048.0, 1024.0])
+    colmap = pycolmap.Camera(model="EQUIRECTANGULAR", width=2048, height=1024, params=size)
+    rays = rng.normal(size=(5000, 3))
+    rays /= np.linalg.norm(rays, axis=1, keepdims=True)
+    points = rays * rng.uniform(0.1, 100, (5000, 1))
+    ours = np.asarray(jf.camera.equirectangular_project(size.astype(dtype), points.astype(dtype)))
+    assert ours.dtype == dtype
+    theirs = colmap.img_from_cam(points) - 0.5
+    np.testing.assert_allclose(ours, theirs, rtol=0, atol=1e-9 if dtype == np.float64 else 2e-3)
+    back = np.asarray(jf.camera.equirectangular_unproject(size, theirs))
+    np.testing.assert_allclose(back, rays, atol=1e-12)
+    front = rays[:, 2] > 0.1
+    colmap_xy = colmap.cam_from_img(theirs[front] + 0.5)
+    np.testing.assert_allclose(back[front, :2] / back[front, 2:], colmap_xy, atol=1e-9)
+    g = jax.jacfwd(jf.camera.equirectangular_project, argnums=1)(size, jnp.asarray(points[0]))
+    assert np.isfinite(np.asarray(g)).all()
+    with pytest.raises(ValueError, match=r"size must have shape \(\.\.\., 2\)"):
+        jf.camera.equirectangular_project(np.ones(3), points)

@@ -148,6 +148,8 @@ ARGS: dict[str, tuple[tuple, dict]] = {
     "uncertain.mahalanobis": ((_T, 0.01 * np.eye(6), _T2), {"squared": True}),
     "uncertain.relative": ((_T, 0.01 * np.eye(6), _T2, 0.02 * np.eye(6)), {"order": 4}),
     "uncertain.sample": ((jax.random.key(0), _T, 0.01 * np.eye(6)), {"shape": (2,)}),
+    "camera.equirectangular_project": ((np.array([2048.0, 1024.0]), _p), {}),
+    "camera.equirectangular_unproject": ((np.array([2048.0, 1024.0]), np.array([10.0, 20.0])), {}),
     "so2.exp": ((np.array([0.7]),), {}),
     "so2.from_angle": ((np.array(0.7),), {}),
     "so2.hat": ((np.array([0.7]),), {}),
