@@ -138,7 +138,8 @@ def distort(xy: ArrayLike, distortion: ArrayLike, *, distortion_model: str = "op
       distortion: the model's coefficients (`DISTORTION_MODELS`): OpenCV's (..., 4), (..., 5)
         or (..., 8) `(k1, k2, p1, p2[, k3[, k4, k5, k6]])` by default; leading axes broadcast
         against `xy`.
-      distortion_model: "opencv", "fisheye" (Kannala-Brandt) or "fov".
+      distortion_model: the lens model, a name in `DISTORTION_MODELS` ("opencv", "fisheye"
+        for Kannala-Brandt, ...).
 
     Returns:
       (..., 2) distorted normalised coordinates.
@@ -220,10 +221,11 @@ def _rad_tan_thin_prism_fisheye(xy: jax.Array, c: list[jax.Array]) -> jax.Array:
     (s + 2 v^2))` and the thin prism `(s0 s + s1 s^2, s2 s + s3 s^2)`."""
     x, y = xy[..., 0:1], xy[..., 1:2]
     a = _atan_ratio(x * x + y * y)  # theta / r
-    t2 = a * a * (x * x + y * y)
-    radial = 1.0
-    for k in reversed(c[:6]):
-        radial = 1.0 + t2 * (k + (radial - 1.0))
+    t2 = a * a * (x * x + y * y)  # theta^2
+    series = c[5]
+    for k in reversed(c[:5]):
+        series = k + t2 * series
+    radial = 1 + t2 * series  # theta_d / theta
     u, v = a * radial * x, a * radial * y
     p0, p1, s0, s1, s2, s3 = c[6:]
     s = u * u + v * v
@@ -307,7 +309,7 @@ def undistort(
       xy_distorted: (..., 2) distorted normalised coordinates (`K^-1` applied to pixels).
       distortion: the model's coefficients (see `distort`); leading axes broadcast.
       iterations: number of Newton steps.
-      distortion_model: "opencv", "fisheye" or "fov" (see `distort`).
+      distortion_model: the lens model, a name in `DISTORTION_MODELS`.
 
     Returns:
       (..., 2) undistorted normalised coordinates.
@@ -469,7 +471,8 @@ def project(
       points_cam: (..., 3) points in the camera frame (OpenCV: x right, y down, z forward).
       distortion: optional coefficients of `distortion_model` (see `distort`): OpenCV's
         (..., 4), (..., 5) or (..., 8) by default. Leading axes of all arguments broadcast.
-      distortion_model: "opencv", "fisheye" (Kannala-Brandt) or "fov".
+      distortion_model: the lens model, a name in `DISTORTION_MODELS` ("opencv", "fisheye"
+        for Kannala-Brandt, ...).
 
     Returns:
       (..., 2) pixel coordinates `(u, v)`.
@@ -515,7 +518,7 @@ def unproject(
       depth: (...) depth `Z` along the optical axis (not the distance along the ray).
       distortion: optional coefficients of `distortion_model`; distortion is removed with
         `undistort`. Leading axes of all arguments broadcast.
-      distortion_model: "opencv", "fisheye" or "fov" (see `distort`).
+      distortion_model: the lens model, a name in `DISTORTION_MODELS`.
 
     Returns:
       (..., 3) points `(x Z, y Z, Z)` in the camera frame.
@@ -628,7 +631,7 @@ def reprojection_residuals(
       pixels: (..., N, 2) observed pixels.
       distortion: optional coefficients of `distortion_model` (OpenCV's (..., 4 | 5 | 8) by
         default). Leading axes broadcast; `K`, `T_cam_world` and `distortion` are per camera.
-      distortion_model: "opencv", "fisheye" or "fov" (see `distort`).
+      distortion_model: the lens model, a name in `DISTORTION_MODELS`.
 
     Returns:
       `(residuals, valid)`: (..., N, 2) residuals in pixels (NaN where the point is behind the

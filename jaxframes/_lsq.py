@@ -437,8 +437,7 @@ def reprojection(
         (4, 5, 8), by default).
       information: (m, 2, 2) information matrices in 1 / pixels^2, or None.
       loss, loss_scale: as in `factor` (the scale in whitened pixels).
-      distortion_model: "opencv", "fisheye", "fov", "division" or "eucm" (see
-        `camera.distort`).
+      distortion_model: the lens model, a name in `camera.DISTORTION_MODELS`.
 
     Returns:
       The `Factor`.

@@ -227,7 +227,7 @@ def pnp(
       mask: optional (..., N) booleans; false entries are ignored.
       distortion: optional coefficients of `distortion_model` (OpenCV's (..., 4 | 5 | 8) by
         default), removed before solving.
-      distortion_model: "opencv", "fisheye" or "fov" (see `camera.distort`).
+      distortion_model: the lens model, a name in `camera.DISTORTION_MODELS`.
 
     Returns:
       A `PnPResult`; too few points (TOO_FEW_POINTS), collinear points (DEGENERATE),

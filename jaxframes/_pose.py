@@ -727,8 +727,8 @@ def refine(
       gradient_tolerance: converged when `max |g| <= gradient_tolerance * (1 + cost)`;
         default `eps`.
       initial_damping: the starting LM damping factor (relative to diag(H)).
-      distortion_model: the lens model of `distortion`: "opencv", "fisheye" (Kannala-Brandt,
-        `(k1, k2, k3, k4)`) or "fov" (`(omega,)`); see `camera.distort`.
+      distortion_model: the lens model of `distortion`, a name in `camera.DISTORTION_MODELS`
+        ("opencv", "fisheye" for Kannala-Brandt `(k1, k2, k3, k4)`, ...).
 
     Returns:
       A `RefineResult`. Problems with too few usable points, non-finite unmasked data, points

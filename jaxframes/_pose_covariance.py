@@ -56,7 +56,7 @@ def covariance(
       loss_scale: (...) the robust loss's scale, pixels.
       pixel_sigma: (...) the pixel noise's standard deviation; None estimates it from the
         residuals, `sigma^2 = sum_i m_i rho(|r_i|^2) / (2 n - 6)` over the n usable points.
-      distortion_model: "opencv", "fisheye" or "fov" (see `camera.distort`).
+      distortion_model: the lens model, a name in `camera.DISTORTION_MODELS`.
 
     Returns:
       (..., 6, 6) covariances in the (v, omega) order; NaN where fewer than 4 points are usable

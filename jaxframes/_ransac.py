@@ -260,7 +260,7 @@ def ransac(
       samples_per_step: samples drawn and scored together.
       min_inliers: the fewest inliers of a usable pose (fewer: TOO_FEW_INLIERS).
       local_rounds: refinements on the inliers after the search.
-      distortion_model: "opencv", "fisheye" or "fov" (see `camera.distort`).
+      distortion_model: the lens model, a name in `camera.DISTORTION_MODELS`.
 
     Returns:
       A `RansacResult`. Fewer than 4 usable points (TOO_FEW_POINTS), non-finite unmasked
