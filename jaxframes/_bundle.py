@@ -11,11 +11,48 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import _host
-from ._convert import _COLMAP_OPENCV_MODELS, _colmap_intrinsics
+from ._convert import _COLMAP_DISTORTION_MODELS, _colmap_intrinsics
 from ._lsq import Factor, _reprojection_linearise, _reprojection_residual, factor, reprojection
 from .io import _COLMAP_MODEL_PARAMS, ColmapCamera, ColmapImage, ColmapPoint3D
 
 __all__ = ["ColmapProblem", "colmap_problem"]
+
+
+def _fixed_intrinsics_factor(cameras, model, rows, loss, loss_scale) -> Factor:
+    """The reprojection factor of the observations `rows = (pose_rows, point_rows, uv,
+    camera_rows)` whose camera (`cameras[camera_rows]`) has the lens model `model`, the
+    intrinsics held fixed."""
+    pose_rows, point_rows, uv, camera_rows = rows
+    intrinsics = [
+        _colmap_intrinsics(c.model, np.asarray(c.params))
+        if _COLMAP_DISTORTION_MODELS[c.model] == model
+        else None
+        for c in cameras
+    ]
+    mine = np.array([i is not None for i in intrinsics])[camera_rows]
+    camera_rows = camera_rows[mine]
+    K = np.stack([intrinsics[k][0] for k in camera_rows.tolist()])
+    # Pinhole cameras share the "opencv" factor with zero coefficients; the other models'
+    # cameras all have their model's number of coefficients.
+    coefficients = [intrinsics[k][1] for k in camera_rows.tolist()]
+    size = max(0 if d is None else len(d) for d in coefficients)
+    distortion = None
+    if size:
+        distortion = np.stack(
+            [np.zeros(size) if d is None else np.pad(d, (0, size - len(d))) for d in coefficients]
+        )
+    return reprojection(
+        "poses",
+        "points",
+        pose_rows[mine],
+        point_rows[mine],
+        uv[mine],
+        K,
+        distortion,
+        loss=loss,
+        loss_scale=loss_scale,
+        distortion_model=model,
+    )
 
 
 @dataclasses.dataclass(frozen=True)
@@ -31,7 +68,8 @@ class _IntrinsicsResidual:
 
     def __call__(self, T: jax.Array, X: jax.Array, theta: jax.Array, data) -> jax.Array:
         uv, params = data
-        return _reprojection_residual(T, X, (uv, *self.intrinsics(theta, params)))
+        camera = (uv, *self.intrinsics(theta, params))
+        return _reprojection_residual(T, X, camera, _COLMAP_DISTORTION_MODELS[self.model])
 
 
 @dataclasses.dataclass(frozen=True)
@@ -44,7 +82,9 @@ class _IntrinsicsLinearise:
 
     def __call__(self, T: jax.Array, X: jax.Array, theta: jax.Array, data):
         uv, params = data
-        r, J = _reprojection_linearise(T, X, (uv, *self.residual.intrinsics(theta, params)))
+        camera = (uv, *self.residual.intrinsics(theta, params))
+        model = _COLMAP_DISTORTION_MODELS[self.residual.model]
+        r, J = _reprojection_linearise(T, X, camera, model)
         J_theta = jax.jacfwd(lambda th: self.residual(T, X, th, data))(theta)
         return r, jnp.concatenate([J, J_theta], axis=-1)
 
@@ -57,7 +97,8 @@ class ColmapProblem:
       values: `{"poses": (n, 4, 4) T_cam_world of the images, "points": (p, 3) world points}`
         and, when intrinsics are refined, `"intrinsics": (c, q)` the refined parameters of
         each camera; float64 NumPy.
-      factors: the reprojection factors, one group.
+      factors: the reprojection factors: one group per lens model of the observing cameras
+        (pinhole cameras count as "opencv"), or one group when intrinsics are refined.
       image_ids, point3D_ids, camera_ids: the COLMAP ids of the rows of the variables (the
         points that some keypoint observes).
       refined: the names of the refined camera parameters (COLMAP's order), () for none.
@@ -113,9 +154,11 @@ def colmap_problem(
 
     Every keypoint of an image that names a 3D point of `points3D` is one observation; its
     residual is the camera's projection of the point minus the keypoint, in pixels (OpenCV's
-    pixel convention: COLMAP's keypoints and principal points move by -0.5). Solve it with the
-    points eliminated, holding some poses fixed for the gauge (seven degrees of freedom: a
-    similarity of the whole scene), e.g. the first two images as COLMAP does:
+    pixel convention: COLMAP's keypoints and principal points move by -0.5), with the camera's
+    lens model (`convert.from_colmap_camera`: every COLMAP model but EQUIRECTANGULAR; one
+    factor group per lens model among the cameras). Solve it with the points eliminated,
+    holding some poses fixed for the gauge (seven degrees of freedom: a similarity of the whole
+    scene), e.g. the first two images as COLMAP does:
 
         problem = lsq.colmap_problem(*model)
         fixed = {"poses": np.arange(len(problem.image_ids)) < 2}
@@ -134,15 +177,15 @@ def colmap_problem(
       The `ColmapProblem`.
 
     Raises:
-      ValueError: for a camera model without OpenCV's distortion (fisheye, FOV, thin prism),
-        an image whose camera is missing, a keypoint index outside its image, a point whose
-        track does not match the images' keypoints, or mixed models with `refine_intrinsics`.
+      ValueError: for an EQUIRECTANGULAR camera (not a pinhole), an image whose camera is
+        missing, a keypoint index outside its image, a point whose track does not match the
+        images' keypoints, or mixed models with `refine_intrinsics`.
     """
     for camera in cameras.values():
-        if camera.model not in _COLMAP_OPENCV_MODELS:
+        if camera.model not in _COLMAP_DISTORTION_MODELS:
             raise ValueError(
                 f"camera {camera.camera_id}: COLMAP model {camera.model} is not supported; "
-                f"supported: {', '.join(_COLMAP_OPENCV_MODELS)}"
+                f"supported: {', '.join(_COLMAP_DISTORTION_MODELS)}"
             )
     image_ids = np.array(list(images), np.int64)
     # Points no keypoint observes have no optimum: they stay out (and as they are in
@@ -185,26 +228,11 @@ def colmap_problem(
     values = {"poses": T, "points": X}
     refined: tuple[int, ...] = ()
     if not refine_intrinsics:
-        intrinsics = [_colmap_intrinsics(c.model, np.asarray(c.params)) for c in cameras.values()]
-        K = np.stack([k for k, _ in intrinsics])[camera_rows]
-        size = max((0 if d is None else len(d) for _, d in intrinsics), default=0)
-        distortion = None
-        if size:  # zero coefficients leave a camera undistorted
-            padded = [
-                np.zeros(size) if d is None else np.pad(d, (0, size - len(d)))
-                for _, d in intrinsics
-            ]
-            distortion = np.stack(padded)[camera_rows]
-        f = reprojection(
-            "poses",
-            "points",
-            pose_rows,
-            point_rows,
-            uv,
-            K,
-            distortion,
-            loss=loss,
-            loss_scale=loss_scale,
+        ordered = [cameras[i] for i in camera_ids.tolist()]
+        rows = (pose_rows, point_rows, uv, camera_rows)
+        models = dict.fromkeys(_COLMAP_DISTORTION_MODELS[ordered[k].model] for k in camera_rows)
+        factors = tuple(
+            _fixed_intrinsics_factor(ordered, model, rows, loss, loss_scale) for model in models
         )
         names: tuple[str, ...] = ()
     else:
@@ -219,18 +247,20 @@ def colmap_problem(
         params = np.stack([np.asarray(c.params, np.float64) for c in cameras.values()])
         values["intrinsics"] = params[:, refined]
         residual = _IntrinsicsResidual(model, refined)
-        f = factor(
-            residual,
-            ("poses", "points", "intrinsics"),
-            (pose_rows, point_rows, camera_rows),
-            (uv, params[camera_rows]),
-            loss=loss,
-            loss_scale=loss_scale,
-            linearise=_IntrinsicsLinearise(residual),
+        factors = (
+            factor(
+                residual,
+                ("poses", "points", "intrinsics"),
+                (pose_rows, point_rows, camera_rows),
+                (uv, params[camera_rows]),
+                loss=loss,
+                loss_scale=loss_scale,
+                linearise=_IntrinsicsLinearise(residual),
+            ),
         )
     return ColmapProblem(
         values=values,
-        factors=(f,),
+        factors=factors,
         image_ids=image_ids,
         point3D_ids=point3D_ids,
         camera_ids=camera_ids,

@@ -163,7 +163,9 @@ def from_colmap_camera(
     p2, k3, k4, k5, k6`); the Kannala-Brandt fisheye ("fisheye", `k1, k2, k3, k4`):
     OPENCV_FISHEYE, SIMPLE_RADIAL_FISHEYE, RADIAL_FISHEYE, SIMPLE_FISHEYE and FISHEYE (the
     absent coefficients zero); FOV ("fov", `omega`); SIMPLE_DIVISION and DIVISION
-    ("division", `k`); EUCM ("eucm", `alpha, beta`). Computed on the host in float64 (exact
+    ("division", `k`); EUCM ("eucm", `alpha, beta`); THIN_PRISM_FISHEYE ("thin_prism_fisheye",
+    `k1, k2, p1, p2, k3, k4, sx1, sy1`) and RAD_TAN_THIN_PRISM_FISHEYE
+    ("rad_tan_thin_prism_fisheye", `k0..k5, p0, p1, s0..s3`). Computed on the host in float64 (exact
     for principal points in [1, 2**51) pixels, so `to_colmap_camera` gives the parameters back
     bit for bit).
 
@@ -173,13 +175,13 @@ def from_colmap_camera(
         says); pass the arrays to jaxframes' camera functions as they are.
 
     Returns:
-      `(K, distortion, distortion_model)`: (3, 3) intrinsics, the coefficients ((4,) or (8,)
-      OpenCV ones, (4,) fisheye ones, (1,) for FOV) or None for the pinhole models, as NumPy
-      arrays, and the `camera.DISTORTION_MODELS` name.
+      `(K, distortion, distortion_model)`: (3, 3) intrinsics, the coefficients in the order
+      above or None for the pinhole models, as NumPy arrays, and the
+      `camera.DISTORTION_MODELS` name.
 
     Raises:
-      ValueError: for the thin-prism and equirectangular models (not yet supported), or
-        parameters that do not match the model.
+      ValueError: for EQUIRECTANGULAR (not a lens on a pinhole: see
+        `camera.equirectangular_project`), or parameters that do not match the model.
     """
     if camera.model not in _COLMAP_DISTORTION_MODELS:
         hint = (

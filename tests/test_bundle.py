@@ -16,7 +16,7 @@ from scipy.optimize import least_squares
 from scipy.spatial.transform import Rotation
 
 import jaxframes as jf
-from jaxframes import _lsq, io, lsq
+from jaxframes import _lsq, convert, io, lsq
 
 pytestmark = pytest.mark.float64("compares optima with Ceres' float64 ones")
 
@@ -33,33 +33,82 @@ def _fixed(problem, count=2):
     return {"poses": np.arange(len(problem.image_ids)) < count}
 
 
-@pytest.mark.parametrize("refine_intrinsics", (False, True))
-def test_colmap_bundle_adjustment_equals_ceres(tmp_path, refine_intrinsics):
+# Every lens model in one reconstruction: seven lens models of `camera.DISTORTION_MODELS`.
+MIXED = (
+    "PINHOLE",
+    "OPENCV_FISHEYE",
+    "FOV",
+    "THIN_PRISM_FISHEYE",
+    "RAD_TAN_THIN_PRISM_FISHEYE",
+    "EUCM",
+    "DIVISION",
+    "FULL_OPENCV",
+    "SIMPLE_RADIAL_FISHEYE",
+    "SIMPLE_RADIAL",
+)
+
+
+@pytest.mark.parametrize(
+    ("models", "refine_intrinsics"),
+    (
+        ((), False),
+        ((), True),
+        (("OPENCV_FISHEYE",), False),
+        (("OPENCV_FISHEYE",), True),
+        (("THIN_PRISM_FISHEYE",), True),
+        (MIXED, False),
+    ),
+    ids=(
+        "simple_radial",
+        "simple_radial-intrinsics",
+        "fisheye",
+        "fisheye-intrinsics",
+        "thin-prism-intrinsics",
+        "mixed",
+    ),
+)
+def test_colmap_bundle_adjustment_equals_ceres(tmp_path, models, refine_intrinsics):
     pycolmap = pytest.importorskip("pycolmap")
-    reconstruction = synthetic_model(pycolmap, tmp_path, images=10, points=300)
+    # Wide-angle lenses over a wide field of view (about 100 degrees across), where their
+    # higher coefficients are well determined.
+    focal = 1280.0 if models in ((), ("SIMPLE_RADIAL",)) else 450.0
+    reconstruction = synthetic_model(pycolmap, tmp_path, 10, 300, models=models, focal=focal)
     problem = lsq.colmap_problem(*_model(tmp_path), refine_intrinsics=refine_intrinsics)
-    assert problem.factors[0].indices[0].shape == (3000,)
+    assert sum(f.indices[0].shape[0] for f in problem.factors) == 3000
+    lenses = {convert.from_colmap_camera(c)[2] for c in problem.cameras.values()}
+    assert len(problem.factors) == (1 if refine_intrinsics else len(lenses))
     summary = ceres_adjust(pycolmap, reconstruction, refine_intrinsics).ceres_summary
     assert summary.termination_type.name == "CONVERGENCE"
     result = lsq.solve(problem.values, problem.factors, fixed=_fixed(problem), eliminate="points")
     assert bool(result.ok)
     # Both costs are 1/2 sum |r|^2 in pixels; the fixed poses fix the gauge, so the optimum
-    # itself is unique too.
+    # itself is unique too; its flattest directions (a lens with eight refined coefficients)
+    # leave it equal to about 1e-6 relative where the costs agree to 1e-12.
     np.testing.assert_allclose(float(result.cost), summary.final_cost, rtol=1e-9)
     cameras, images, points3D = problem.to_colmap(result.values)
     for i, point in points3D.items():
-        np.testing.assert_allclose(point.xyz, reconstruction.points3D[i].xyz, atol=1e-7)
+        np.testing.assert_allclose(point.xyz, reconstruction.points3D[i].xyz, rtol=1e-5, atol=1e-6)
     for i, image in images.items():
         T = reconstruction.image(i).cam_from_world().matrix()
-        np.testing.assert_allclose(image.tvec, T[:, 3], atol=1e-7)
+        np.testing.assert_allclose(image.tvec, T[:, 3], rtol=1e-5, atol=1e-6)
         R = Rotation.from_quat(image.qvec[[1, 2, 3, 0]]).as_matrix()
-        np.testing.assert_allclose(R, T[:, :3], atol=1e-8)
-    # Focal length and distortion trade off along a direction of almost flat cost: equal costs
-    # to 1e-14 leave them equal to about the square root of that.
+        np.testing.assert_allclose(R, T[:, :3], atol=1e-7)
+    # Focal length and the higher distortion terms trade off along directions of almost flat
+    # cost, so the refined cameras are compared by what they do: their projections of the
+    # points their images see, to 1e-4 px (the keypoint noise is 1 px).
+    points = reconstruction.points3D
     for i, camera in cameras.items():
-        np.testing.assert_allclose(
-            camera.params, reconstruction.cameras[i].params, rtol=1e-6, atol=1e-8
+        reference = reconstruction.cameras[i]
+        ours = pycolmap.Camera(
+            model=camera.model, width=camera.width, height=camera.height, params=camera.params
         )
+        for image in reconstruction.images.values():
+            if image.camera_id == i:
+                X = [points[p.point3D_id].xyz for p in image.points2D if p.has_point3D()]
+                P = image.cam_from_world() * np.asarray(X)
+                np.testing.assert_allclose(
+                    ours.img_from_cam(P), reference.img_from_cam(P), rtol=0, atol=1e-4
+                )
     if not refine_intrinsics:
         assert all(cameras[i] is problem.cameras[i] for i in cameras)
     # The adjusted model written as text reads back to the same problem.
@@ -261,13 +310,13 @@ def test_bundle_adjustment_rejects_bad_input(small_model):
     )
     with pytest.raises(ValueError, match=rf"point {first.point3D_id}: keypoint"):
         lsq.colmap_problem(cameras, images, wrong)
-    fisheye = dict(cameras)
+    sphere = dict(cameras)
     camera = next(iter(cameras.values()))
-    fisheye[camera.camera_id] = io.ColmapCamera(
-        camera.camera_id, "OPENCV_FISHEYE", 640, 480, np.zeros(8)
+    sphere[camera.camera_id] = io.ColmapCamera(
+        camera.camera_id, "EQUIRECTANGULAR", 640, 480, np.array([640.0, 480.0])
     )
-    with pytest.raises(ValueError, match=r"COLMAP model OPENCV_FISHEYE is not supported"):
-        lsq.colmap_problem(fisheye, images, points3D)
+    with pytest.raises(ValueError, match=r"COLMAP model EQUIRECTANGULAR is not supported"):
+        lsq.colmap_problem(sphere, images, points3D)
     pinhole = dict(cameras)
     pinhole[camera.camera_id] = io.ColmapCamera(camera.camera_id, "PINHOLE", 640, 480, np.ones(4))
     with pytest.raises(ValueError, match=r"share one model, got \['PINHOLE', 'SIMPLE_RADIAL'\]"):
