@@ -33,6 +33,7 @@ from ._groups import GROUPS, KINDS
 from ._jit import _is_tracer
 from ._matrix import matmul
 from ._pose import _RUNNING, LOSSES, _ok, _robust, _status
+from ._xla_cpu import FastCompileJit
 
 __all__ = [
     "Factor",
@@ -1207,7 +1208,7 @@ def _iterate(state: _State, factors, layout: _Layout, free, index, options: _Opt
     )
 
 
-@functools.partial(jax.jit, static_argnames=("options",))
+@functools.partial(FastCompileJit, static_argnames=("options",))
 def _solve(values, factors, fixed, index, options: _Options) -> Result:
     layout = _layout(values, options.kinds)
     free = _free(layout, fixed, values)

@@ -25,7 +25,7 @@ from ._camera import _normalized_from_pixels, _project, _undistort
 from ._p3p import _p3p
 from ._pnp import _correspondences, _flatten
 from ._pose import Status, _collinear, _ok, _problem, refine
-from ._xla_cpu import materialize
+from ._xla_cpu import FastCompileJit, materialize
 
 __all__ = ["RansacResult", "ransac"]
 
@@ -170,7 +170,7 @@ def _inliers(options: _Options, K, T, P, uv, usable, dist) -> jax.Array:
     return usable & (e2 < options.threshold**2)
 
 
-@functools.partial(jax.jit, static_argnums=(0, 1, 2))
+@functools.partial(FastCompileJit, static_argnums=(0, 1, 2))
 def _ransac(options: _Options, batch, dtype, K, P, uv, mask, dist, key) -> RansacResult:
     """`ransac` after its checks: the inputs flattened to (B, ...) (inside the jit, so that a
     call does no device work of its own), solved, and reshaped to `batch`."""

@@ -28,12 +28,15 @@ from typing import Any, TypeVar
 
 import jax
 import jax.numpy as jnp
+from jax.core import Tracer
 
 from ._matrix import matvec
 from ._numerics import horner
 
 __all__ = [
     "CPU_COMPILER_OPTIONS",
+    "FAST_COMPILE_OPTIONS",
+    "FastCompileJit",
     "all_of",
     "add_to_diagonal",
     "cholesky_solve",
@@ -67,6 +70,53 @@ CPU_COMPILER_OPTIONS = {
     "xla_cpu_fast_math_honor_division": True,
     "xla_cpu_fast_math_honor_functions": True,
 }
+
+
+#: XLA option under which jaxframes' largest programs (`pose.ransac`, `lsq.solve`) compile when
+#: called outside a trace: XLA CPU's loop emitters instead of its newer fusion emitters, which
+#: compile these programs in about a third less time and run them as fast (benchmarks/NOTES.md,
+#: "compile time"). Inside your own `jax.jit`, pass them there: `jax.jit(f,
+#: compiler_options=jaxframes.lsq.FAST_COMPILE_OPTIONS)`. Plain twin: no options.
+FAST_COMPILE_OPTIONS = {"xla_cpu_use_fusion_emitters": False}
+
+
+@functools.cache
+def _fast_compile_options() -> dict[str, Any] | None:
+    """`FAST_COMPILE_OPTIONS` if this XLA knows them (a release may drop the option), else
+    None; asked once, by compiling a trivial program."""
+    try:
+        jax.jit(jnp.negative, compiler_options=FAST_COMPILE_OPTIONS).lower(1.0).compile()
+    except jax.errors.JaxRuntimeError:
+        return None
+    return dict(FAST_COMPILE_OPTIONS)
+
+
+class FastCompileJit:
+    """`jax.jit(fn, **jit_options)`, compiled under `FAST_COMPILE_OPTIONS` where XLA has them
+    when called outside a trace (JAX takes compiler options on a top-level jit only; inside a
+    caller's trace it is the plain jit, inlined). The options' jit is built at the first call
+    or `lower`, so importing jaxframes starts no backend. Plain twin: `jax.jit(fn,
+    **jit_options)`."""
+
+    def __init__(self, fn: Callable, **jit_options: Any):
+        functools.update_wrapper(self, fn)
+        self.fn, self.jit_options, self._jitted = fn, jit_options, None
+        self._plain = jax.jit(fn, **jit_options)
+
+    def _jit(self):
+        if self._jitted is None:
+            options = _fast_compile_options()
+            self._jitted = jax.jit(self.fn, compiler_options=options, **self.jit_options)
+        return self._jitted
+
+    def __call__(self, *args, **kwargs):
+        leaves = jax.tree_util.tree_leaves((args, kwargs))
+        if any(isinstance(x, Tracer) for x in leaves):
+            return self._plain(*args, **kwargs)
+        return self._jit()(*args, **kwargs)
+
+    def lower(self, *args, **kwargs):
+        return self._jit().lower(*args, **kwargs)
 
 
 def stack_by_select(entries: Sequence[jax.Array]) -> jax.Array:

@@ -16,8 +16,10 @@ from ._lsq import factor as factor
 from ._lsq import prior as prior
 from ._lsq import reprojection as reprojection
 from ._lsq import solve as solve
+from ._xla_cpu import FAST_COMPILE_OPTIONS as FAST_COMPILE_OPTIONS
 
 __all__ = [
+    "FAST_COMPILE_OPTIONS",
     "Factor",
     "KINDS",
     "LINEAR_SOLVERS",

@@ -12,9 +12,11 @@ from ._pose_covariance import covariance as covariance
 from ._ransac import RansacResult as RansacResult
 from ._ransac import ransac as ransac
 from ._xla_cpu import CPU_COMPILER_OPTIONS as CPU_COMPILER_OPTIONS
+from ._xla_cpu import FAST_COMPILE_OPTIONS as FAST_COMPILE_OPTIONS
 
 __all__ = [
     "CPU_COMPILER_OPTIONS",
+    "FAST_COMPILE_OPTIONS",
     "PnPResult",
     "RansacResult",
     "RefineResult",

@@ -109,6 +109,34 @@ def test_materialize_is_the_identity(dtype):
     )
 
 
+@pytest.mark.parametrize("dtype", DTYPES)
+def test_fast_compile_jit_equals_jax_jit(dtype):
+    # The installed XLA knows the option (a release that drops it leaves the plain jit).
+    assert _xla_cpu._fast_compile_options() == _xla_cpu.FAST_COMPILE_OPTIONS
+
+    def f(x, power):
+        return jnp.sum(jnp.sin(x) ** power, axis=-1), jnp.cumsum(x * x, axis=0)
+
+    x = jnp.asarray(np.random.default_rng(3).normal(size=(50, 7)), dtype)
+    fast = _xla_cpu.FastCompileJit(f, static_argnums=1)
+    plain = jax.jit(f, static_argnums=1)
+    rtol = 1e-12 if dtype == np.float64 else 1e-5
+    for a, b in zip(fast(x, 3), plain(x, 3), strict=True):
+        assert a.dtype == b.dtype
+        np.testing.assert_allclose(a, b, rtol=rtol)
+    assert fast.__name__ == "f"
+    # `lower` is the jit's under the options.
+    options = _xla_cpu.FAST_COMPILE_OPTIONS
+    explicit = jax.jit(f, static_argnums=1, compiler_options=options).lower(x, 3)
+    assert fast.lower(x, 3).compile().as_text() == explicit.compile().as_text()
+    # Inside a trace it is the plain jit (JAX refuses options on a nested one).
+    for a, b in zip(jax.jit(fast, static_argnums=1)(x, 3), plain(x, 3), strict=True):
+        np.testing.assert_allclose(a, b, rtol=rtol)
+    np.testing.assert_allclose(
+        jax.grad(lambda y: fast(y, 2)[0].sum())(x), 2 * jnp.sin(x) * jnp.cos(x), rtol=rtol
+    )
+
+
 def test_all_of_equals_jnp_all():
     rng = np.random.default_rng(3)
     for count in (1, 2, 6):

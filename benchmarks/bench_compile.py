@@ -1,0 +1,109 @@
+"""Compile time of jaxframes' largest programs under XLA CPU's default emitters and under
+`FAST_COMPILE_OPTIONS` (its loop emitters), with the warm run time of each, one process.
+
+    python benchmarks/bench_compile.py                 # ransac and sphere2500
+    python benchmarks/bench_compile.py --only ransac
+
+Programs: `pose.ransac` of 100 problems x 200 points at 50 % outliers (float32, the problems
+of `bench_ransac.py`) and `lsq.solve(method="dogleg")` on GTSAM's sphere2500 from the chained
+odometry (float64, the problem of `bench_lsq.py`). Each is the inner jitted program with the
+arguments the public call hands it; JAX's caches are cleared before each compile, and the
+warm times are medians of alternating runs.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import bench_lsq
+import bench_ransac
+import jax
+import numpy as np
+
+from jaxframes import _lsq, _ransac, _xla_cpu, lsq, pose
+
+jax.config.update("jax_enable_x64", True)
+
+CONFIGS = {"default emitters": None, "FAST_COMPILE_OPTIONS": _xla_cpu.FAST_COMPILE_OPTIONS}
+
+
+def _captured(module, name: str, call):
+    """The `FastCompileJit` `module.name` and the arguments that `call()` hands it."""
+    original, captured = getattr(module, name), {}
+
+    def spy(*args):
+        captured["args"] = args
+        return original(*args)
+
+    setattr(module, name, spy)
+    try:
+        jax.block_until_ready(call())
+    finally:
+        setattr(module, name, original)
+    return original, captured["args"]
+
+
+def _ransac_program():
+    _, X, uv, _ = bench_ransac.problems(100, 0.5)
+    K, X, uv = (a.astype(np.float32) for a in (bench_ransac.K, X, uv))
+    key = jax.random.key(0)
+    return _captured(_ransac, "_ransac", lambda: pose.ransac(K, X, uv, key=key))
+
+
+def _lsq_program():
+    _, _, _, T0, factors = bench_lsq._problem("sphere2500.txt")
+    return _captured(
+        _lsq, "_solve", lambda: lsq.solve({"poses": T0}, factors, method="dogleg").values
+    )
+
+
+PROGRAMS = {"ransac": _ransac_program, "sphere2500": _lsq_program}
+
+
+def bench(name: str, repeats: int) -> list[dict]:
+    program, args = PROGRAMS[name]()
+    jitted, rows = {}, []
+    for config, options in CONFIGS.items():
+        jax.clear_caches()
+        f = jax.jit(program.fn, compiler_options=options, **program.jit_options)
+        start = time.perf_counter()
+        lowered = f.lower(*args)
+        middle = time.perf_counter()
+        lowered.compile()
+        end = time.perf_counter()
+        jitted[config] = f
+        jax.block_until_ready(f(*args))  # the compiled program, cached
+        rows.append(
+            {"program": name, "config": config, "lower": middle - start, "xla": end - middle}
+        )
+    times = {config: [] for config in CONFIGS}
+    for _ in range(repeats):
+        for config, f in jitted.items():
+            start = time.perf_counter()
+            jax.block_until_ready(f(*args))
+            times[config].append(time.perf_counter() - start)
+    for row in rows:
+        row["warm"] = float(np.median(times[row["config"]]))
+    return rows
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--only", nargs="*", default=list(PROGRAMS), choices=list(PROGRAMS))
+    parser.add_argument("--repeats", type=int, default=3)
+    args = parser.parse_args()
+    print(f"jax {jax.__version__}, {jax.devices()[0].platform}")
+    print("| program | emitters | lowering s | XLA compile s | warm run s |")
+    print("| --- | --- | ---: | ---: | ---: |")
+    for name in args.only:
+        for r in bench(name, args.repeats):
+            print(
+                f"| {r['program']} | {r['config']} | {r['lower']:.1f} | {r['xla']:.1f} | "
+                f"{r['warm']:.3f} |",
+                flush=True,
+            )
+
+
+if __name__ == "__main__":
+    main()
