@@ -23,24 +23,22 @@ def _fixed_intrinsics_factor(cameras, model, rows, loss, loss_scale) -> Factor:
     camera_rows)` whose camera (`cameras[camera_rows]`) has the lens model `model`, the
     intrinsics held fixed."""
     pose_rows, point_rows, uv, camera_rows = rows
-    intrinsics = [
-        _colmap_intrinsics(c.model, np.asarray(c.params))
-        if _COLMAP_DISTORTION_MODELS[c.model] == model
-        else None
-        for c in cameras
-    ]
-    mine = np.array([i is not None for i in intrinsics])[camera_rows]
-    camera_rows = camera_rows[mine]
-    K = np.stack([intrinsics[k][0] for k in camera_rows.tolist()])
+    ours = [_COLMAP_DISTORTION_MODELS[c.model] == model for c in cameras]
+    intrinsics = [_colmap_intrinsics(c.model, np.asarray(c.params)) for c in cameras]
+    mine = np.array(ours)[camera_rows]
+    observing = camera_rows[mine]
+    K = np.stack([k for k, _ in intrinsics])[observing]
     # Pinhole cameras share the "opencv" factor with zero coefficients; the other models'
     # cameras all have their model's number of coefficients.
-    coefficients = [intrinsics[k][1] for k in camera_rows.tolist()]
-    size = max(0 if d is None else len(d) for d in coefficients)
+    lengths = [len(d) for o, (_, d) in zip(ours, intrinsics, strict=True) if o and d is not None]
+    size = max(lengths, default=0)
     distortion = None
     if size:
-        distortion = np.stack(
-            [np.zeros(size) if d is None else np.pad(d, (0, size - len(d))) for d in coefficients]
-        )
+        padded = [
+            np.pad(d, (0, size - len(d))) if o and d is not None else np.zeros(size)
+            for o, (_, d) in zip(ours, intrinsics, strict=True)
+        ]
+        distortion = np.stack(padded)[observing]
     return reprojection(
         "poses",
         "points",
@@ -230,7 +228,8 @@ def colmap_problem(
     if not refine_intrinsics:
         ordered = [cameras[i] for i in camera_ids.tolist()]
         rows = (pose_rows, point_rows, uv, camera_rows)
-        models = dict.fromkeys(_COLMAP_DISTORTION_MODELS[ordered[k].model] for k in camera_rows)
+        observed = np.unique(camera_rows).tolist()
+        models = dict.fromkeys(_COLMAP_DISTORTION_MODELS[ordered[k].model] for k in observed)
         factors = tuple(
             _fixed_intrinsics_factor(ordered, model, rows, loss, loss_scale) for model in models
         )
