@@ -8,13 +8,15 @@ Programs: `pose.ransac` of 100 problems x 200 points at 50 % outliers (float32, 
 of `bench_ransac.py`) and `lsq.solve(method="dogleg")` on GTSAM's sphere2500 from the chained
 odometry (float64, the problem of `bench_lsq.py`). Each is the inner jitted program with the
 arguments the public call hands it; JAX's caches are cleared before each compile, and the
-warm times are medians of alternating runs.
+warm time is the median of repeated runs after it.
 """
 
 from __future__ import annotations
 
 import argparse
+import sys
 import time
+from pathlib import Path
 
 import bench_lsq
 import bench_ransac
@@ -23,6 +25,10 @@ import numpy as np
 
 from jaxframes import _lsq, _ransac, _xla_cpu, lsq, pose
 
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+from _compiled import captured  # noqa: E402
+from _timing import median_seconds  # noqa: E402
+
 jax.config.update("jax_enable_x64", True)
 
 CONFIGS = {"default emitters": None, "FAST_COMPILE_OPTIONS": _xla_cpu.FAST_COMPILE_OPTIONS}
@@ -30,18 +36,7 @@ CONFIGS = {"default emitters": None, "FAST_COMPILE_OPTIONS": _xla_cpu.FAST_COMPI
 
 def _captured(module, name: str, call):
     """The `FastCompileJit` `module.name` and the arguments that `call()` hands it."""
-    original, captured = getattr(module, name), {}
-
-    def spy(*args):
-        captured["args"] = args
-        return original(*args)
-
-    setattr(module, name, spy)
-    try:
-        jax.block_until_ready(call())
-    finally:
-        setattr(module, name, original)
-    return original, captured["args"]
+    return captured(module, name, lambda: jax.block_until_ready(call()))
 
 
 def _ransac_program():
@@ -63,28 +58,25 @@ PROGRAMS = {"ransac": _ransac_program, "sphere2500": _lsq_program}
 
 def bench(name: str, repeats: int) -> list[dict]:
     program, args = PROGRAMS[name]()
-    jitted, rows = {}, []
+    rows = []
     for config, options in CONFIGS.items():
-        jax.clear_caches()
+        jax.clear_caches()  # (also drops the previous configuration's program)
         f = jax.jit(program.fn, compiler_options=options, **program.jit_options)
         start = time.perf_counter()
         lowered = f.lower(*args)
         middle = time.perf_counter()
         lowered.compile()
         end = time.perf_counter()
-        jitted[config] = f
-        jax.block_until_ready(f(*args))  # the compiled program, cached
+        warm = median_seconds(f, args, repeats)
         rows.append(
-            {"program": name, "config": config, "lower": middle - start, "xla": end - middle}
+            {
+                "program": name,
+                "config": config,
+                "lower": middle - start,
+                "xla": end - middle,
+                "warm": warm,
+            }
         )
-    times = {config: [] for config in CONFIGS}
-    for _ in range(repeats):
-        for config, f in jitted.items():
-            start = time.perf_counter()
-            jax.block_until_ready(f(*args))
-            times[config].append(time.perf_counter() - start)
-    for row in rows:
-        row["warm"] = float(np.median(times[row["config"]]))
     return rows
 
 

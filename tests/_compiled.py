@@ -6,19 +6,24 @@ from __future__ import annotations
 from jaxframes import _lsq, lsq
 
 
+def captured(module, name: str, call):
+    """`module.name` (a jitted function) and the arguments that `call()` hands it."""
+    original, arguments = getattr(module, name), {}
+
+    def spy(*args):
+        arguments["args"] = args
+        return original(*args)
+
+    setattr(module, name, spy)
+    try:
+        call()
+    finally:
+        setattr(module, name, original)
+    return original, arguments["args"]
+
+
 def compiled_solve(values, factors, **options):
     """The compiled `jax.stages.Compiled` of `lsq.solve(values, factors, **options)`'s inner
     jitted solve, for the arguments that call hands it."""
-    captured = {}
-    original = _lsq._solve
-
-    def spy(*args):
-        captured["args"] = args
-        return original(*args)
-
-    _lsq._solve = spy
-    try:
-        lsq.solve(values, factors, **options)
-    finally:
-        _lsq._solve = original
-    return original.lower(*captured["args"]).compile()
+    solve, args = captured(_lsq, "_solve", lambda: lsq.solve(values, factors, **options))
+    return solve.lower(*args).compile()
