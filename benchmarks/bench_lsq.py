@@ -274,7 +274,7 @@ def bench_batch(count: int, poses: int, repeats: int, tolerance: float) -> list[
 def bench_parts(name: str, repeats: int) -> None:
     """The sparse Cholesky's parts on one file's pattern (the Jacobians random, as the time
     depends on the pattern only): compile, assembly, assembly + factorisation, all three."""
-    from jaxframes import _sparse
+    from jaxframes import _lsq, _sparse
 
     graph, initial, keys, T0, factors = _problem(name)
     edges = np.stack(factors[0].indices, axis=1)
@@ -307,6 +307,19 @@ def bench_parts(name: str, repeats: int) -> None:
     print(
         f"{name}: analysed in {analysed:.2f} s, {len(shape.levels)} front batches, factor "
         f"{pattern.factor_entries:.3g} entries, buffer {shape.buffer:.3g}"
+    )
+    # The between factors' residuals and Jacobians at the start, as one iteration computes them.
+    linearise = jax.jit(jax.vmap(_lsq._between_linearise))
+    args = (T0[edges[:, 0]], T0[edges[:, 1]], factors[0].data)
+    jax.block_until_ready(linearise(*args))
+    times = []
+    for _ in range(max(repeats, 5)):
+        start = time.perf_counter()
+        jax.block_until_ready(linearise(*args))
+        times.append(time.perf_counter() - start)
+    print(
+        f"  between linearisation ({len(edges)} factors): median {1e3 * np.median(times):.1f} ms, "
+        f"best {1e3 * min(times):.1f} ms"
     )
     for upto in ("assemble", "factorise", "solve"):
         run = parts(upto)

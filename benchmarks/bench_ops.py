@@ -281,6 +281,14 @@ def _cases(include_jaxlie: bool) -> list[Case]:
             gtsam_inputs=(lambda xi: ([np.asarray(x, np.float64) for x in xi],)),
         ),
         Case(
+            "se3.right_jacobian_inverse",
+            lambda rng, n, dt: (rng.normal(size=(n, 6)).astype(dt),),
+            {
+                "jaxframes": jf.se3.right_jacobian_inverse,
+                "naive": lambda xi: jnp.linalg.inv(jf.se3.right_jacobian(xi)),
+            },
+        ),
+        Case(
             "sim3.log",
             lambda rng, n, dt: (np.asarray(jax.jit(jf.sim3.exp)(_sim3_tangents(rng, n, dt))),),
             {

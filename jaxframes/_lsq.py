@@ -31,9 +31,9 @@ from jax.typing import ArrayLike
 from . import _camera, _frames, _planar, _se3, _so3, _sparse
 from ._groups import GROUPS, KINDS
 from ._jit import _is_tracer
-from ._matrix import matmul
+from ._matrix import matmul, transpose
 from ._pose import _RUNNING, LOSSES, _ok, _robust, _status
-from ._xla_cpu import FastCompileJit
+from ._xla_cpu import FastCompileJit, materialize
 
 __all__ = [
     "Factor",
@@ -236,12 +236,25 @@ def _between_residual(T_i: jax.Array, T_j: jax.Array, Z: jax.Array) -> jax.Array
 def _between_linearise(T_i: jax.Array, T_j: jax.Array, Z: jax.Array):
     """`(e, [J_i, J_j])` of the between residual: with `E = Z^-1 T_i^-1 T_j`, moving `T_j` by
     `exp(d)` moves E by `exp(d)`, and moving `T_i` moves it by `exp(-Ad(T_j^-1 T_i) d)`, so
-    `J_j = Jr^-1(e)` and `J_i = -Jr^-1(e) Ad(T_j^-1 T_i)` (Barfoot 2017, sec. 7.1.8)."""
-    T_ij = _frames.compose(_frames.invert_rigid(T_i), T_j)
-    e = _se3.local(Z, T_ij)
-    J_j = _se3.right_jacobian_inverse(e)
-    J_i = -J_j @ _se3.adjoint(_frames.invert_rigid(T_ij))
-    return e, jnp.concatenate([J_i, J_j], axis=-1)
+    `J_j = Jr^-1(e)` and `J_i = -Jr^-1(e) Ad(T_j^-1 T_i)` (Barfoot 2017, sec. 7.1.8).
+
+    By blocks: `Jr^-1(e) = [[A, B], [0, A]]` and, with `T_i^-1 T_j = (R, t)`,
+    `Ad(T_j^-1 T_i) = [[R^T, -R^T hat(t)], [0, R^T]]`, so
+    `J_i = -[[A R^T, B R^T - A R^T hat(t)], [0, A R^T]]`. The relative pose, the residual and
+    the blocks are each written out once: XLA CPU otherwise re-evaluates them in every entry
+    that reads them (benchmarks/NOTES.md, "least squares")."""
+    T_ij = materialize(_frames.compose(_frames.invert_rigid(T_i), T_j))
+    e = materialize(_se3.local(Z, T_ij))
+    A, B = materialize(_se3._left_jacobian_inverse_blocks(-e))
+    R_t = transpose(T_ij[..., :3, :3])
+    AR = matmul(A, R_t)
+    upper = matmul(B, R_t) - matmul(AR, _so3.hat(T_ij[..., :3, 3]))
+    zero = jnp.zeros_like(A)
+    rows = [
+        jnp.concatenate([-AR, -upper, A, B], axis=-1),
+        jnp.concatenate([zero, -AR, zero, A], axis=-1),
+    ]
+    return e, jnp.concatenate(rows, axis=-2)
 
 
 def _prior_residual(T: jax.Array, Z: jax.Array) -> jax.Array:

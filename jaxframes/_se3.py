@@ -16,7 +16,7 @@ from jax.typing import ArrayLike
 
 from . import _checking, _so3
 from ._frames import _assemble, _frame_arg, compose, invert_rigid
-from ._matrix import matmul
+from ._matrix import dot, eye_like, matmul, transpose
 from ._validation import align_batch, as_float_arrays, check_trailing_shape
 from ._xla_cpu import log_angle, stack_by_select
 
@@ -130,17 +130,28 @@ def adjoint(T: ArrayLike) -> jax.Array:
 
 
 def _q_block(xi: jax.Array) -> jax.Array:
-    """The upper-right block Q of the SE(3) left Jacobian (Barfoot 2017, eq 7.86)."""
+    """The upper-right block Q of the SE(3) left Jacobian (Barfoot 2017, eq 7.86).
+
+    Barfoot's products of `P = hat(omega)` and `V = hat(v)` reduced by
+    `hat(a) hat(b) = b a^T - (a . b) I` (so `PVP = -s P`, `P^2 V = u omega^T - s P`,
+    `V P^2 = -omega u^T - s P` and `u omega^T - omega u^T = hat(omega x u)`, with
+    `s = omega . v`, `u = omega x v`, `omega x u = s omega - t^2 v`):
+    `Q = hat((1/2 - e t^2) v + (2e - c) s omega) + c (v omega^T + omega v^T)
+    - 2 f s omega omega^T + 2 s (f t^2 - c) I`. A few outer products instead of nine 3x3
+    products, which XLA CPU fused into each other's entries (benchmarks/NOTES.md, "least
+    squares").
+    """
     v, omega = xi[..., :3], xi[..., 3:]
-    c, e, f = (x[..., None] for x in _so3._coefficients(omega, "cef"))
-    P, V = _so3.hat(omega), _so3.hat(v)
-    PV, VP = matmul(P, V), matmul(V, P)
-    PVP = matmul(PV, P)
+    c, e, f = _so3._coefficients(omega, "cef")
+    t_sq = _so3._squared_angle(omega)
+    s = dot(omega, v)[..., None]
+    skew = _so3.hat((0.5 - e * t_sq) * v + (2 * e - c) * s * omega)
+    v_omega = v[..., :, None] * omega[..., None, :]
     return (
-        0.5 * V
-        + c * (PV + VP + PVP)
-        + e * (matmul(P, PV) + matmul(VP, P) - 3 * PVP)
-        + f * (matmul(PVP, P) + matmul(P, PVP))
+        skew
+        + c[..., None] * (v_omega + transpose(v_omega))
+        - (2 * f * s)[..., None] * (omega[..., :, None] * omega[..., None, :])
+        + (2 * s * (f * t_sq - c))[..., None] * eye_like(skew)
     )
 
 
@@ -185,9 +196,14 @@ def left_jacobian_inverse(xi: ArrayLike) -> jax.Array:
     Returns:
       (..., 6, 6) matrices.
     """
-    xi = _twist_arg(xi)
+    return _blocks(*_left_jacobian_inverse_blocks(_twist_arg(xi)))
+
+
+def _left_jacobian_inverse_blocks(xi: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """`(Jl^-1(omega), -Jl^-1(omega) Q Jl^-1(omega))`: the diagonal and upper-right (..., 3, 3)
+    blocks of the SE(3) left Jacobian's inverse."""
     J_inv = _so3.left_jacobian_inverse(xi[..., 3:])
-    return _blocks(J_inv, -matmul(matmul(J_inv, _q_block(xi)), J_inv))
+    return J_inv, -matmul(matmul(J_inv, _q_block(xi)), J_inv)
 
 
 def right_jacobian_inverse(xi: ArrayLike) -> jax.Array:

@@ -360,8 +360,12 @@ def test_status_for_iteration_limit_and_bad_values():
 
 
 def test_batch_of_graphs_under_vmap():
-    """Problems of one structure in one vmapped call: each equals the same problem solved
-    alone, iteration counts included (a problem that stops early stays stopped)."""
+    """Problems of one structure in one vmapped call: each stops at its own iteration (its
+    history ends there while the others go on) and reaches the cost of the problem solved
+    alone to 1e-12. The batched and unbatched programs round differently, and a step is
+    accepted only if the cost decreases, so near the optimum round-off decides whether a step
+    is taken: iteration counts are not compared, and the poses only to 1e-6 (this graph's
+    cost is flat to round-off within about 1e-7 of its minimum)."""
     rng = np.random.default_rng(3)
     T, edges, Z, info = _graph(rng)  # the noise-free test's structure
     noise = jf.se3.exp(jnp.asarray(0.05 * rng.normal(size=(4, len(edges), 6))))
@@ -374,11 +378,17 @@ def test_batch_of_graphs_under_vmap():
 
     together = jax.vmap(run)(Z_batch)
     assert together.values["poses"].shape == (4, *T.shape)
+    iterations = np.asarray(together.iterations)
+    assert len(set(iterations.tolist())) > 1  # some problems stop while others go on
     for k in range(4):
+        history = np.asarray(together.cost_history[k])
+        assert np.all(np.isfinite(history[: iterations[k]]))
+        assert np.all(np.isnan(history[iterations[k] :]))
         alone = run(Z_batch[k])
         assert bool(alone.ok) and bool(together.ok[k])
-        assert int(together.iterations[k]) == int(alone.iterations)
-        np.testing.assert_allclose(together.values["poses"][k], alone.values["poses"], atol=1e-12)
+        np.testing.assert_allclose(
+            together.values["poses"][k], alone.values["poses"], rtol=0, atol=1e-6
+        )
         np.testing.assert_allclose(together.cost[k], alone.cost, rtol=1e-12)
 
 
