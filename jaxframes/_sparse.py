@@ -3,13 +3,14 @@
 The matrix has one block row and column per variable (a width each) and a nonzero block for
 every pair of variables that some factor reads together. `analyse` works on that pattern once,
 on the host: a fill-reducing order of the variables by nested dissection (George 1973; the
-separators are level sets of a breadth-first search, George and Liu 1981, ch. 8, and the small
-pieces are ordered by minimum degree), the elimination tree and the structure of the factor
-(Liu 1990), supernodes (consecutive columns whose structures nest, eliminated together) and the
-index maps below. `factorise` and `solve` then run under `jit`, `vmap` and `grad`: the
-multifrontal method (Duff and Reid 1983; Liu 1992), one level of the supernodal elimination
-tree at a time, with every front of a level padded to one size so that the level is one
-batched Cholesky, one batched triangular solve and one batched product.
+separators are level sets of a breadth-first search, George and Liu 1981, ch. 8, or a cut
+between the lower and upper half of the variables' numbers where that separates with fewer,
+and the small pieces are ordered by minimum degree), the elimination tree and the structure
+of the factor (Liu 1990), supernodes (consecutive columns whose structures nest, eliminated
+together) and the index maps below. `factorise` and `solve` then run under `jit`, `vmap` and
+`grad`: the multifrontal method (Duff and Reid 1983; Liu 1992), one level of the supernodal
+elimination tree at a time, with every front of a level padded to one size so that the level
+is one batched Cholesky, one batched triangular solve and one batched product.
 
 All fronts live in one flat buffer. The front of a supernode is dense and symmetric: its
 eliminated unknowns first, padded to the level's width (padding gets a unit diagonal), then
@@ -265,7 +266,7 @@ def _neighbours(n: int, groups: Sequence[np.ndarray]) -> list[set[int]]:
 
 
 def _nested_dissection(neighbours: list[set[int]]) -> np.ndarray:
-    """An elimination order: each connected piece split by a level-set separator, the two
+    """An elimination order: each connected piece split by a separator (`_separator`), the two
     sides ordered first (recursively) and the separator last; small pieces by minimum degree."""
     order: list[int] = []
     inside = np.zeros(len(neighbours), bool)
@@ -331,7 +332,9 @@ def _separator(neighbours, piece, inside):
     """`(a, b, separator)` of a connected piece from the level sets of a breadth-first search
     from a pseudo-peripheral node (Gibbs, Poole and Stockmeyer 1976), or None if it has fewer
     than three levels. Of the levels that leave at least 30 % of the piece on each side, the
-    smallest separates; only its nodes with a neighbour in the next level are kept."""
+    smallest separates; only its nodes with a neighbour in the next level are kept. The cut
+    between the halves of the variables' numbers (`_number_cut`) is taken instead where its
+    separator is smaller."""
 
     def degree(u):
         return sum(1 for v in neighbours[u] if inside[v])
@@ -359,7 +362,26 @@ def _separator(neighbours, piece, inside):
     rest = [u for u in levels[k] if not any(v in nxt for v in neighbours[u])]
     a = [u for lv in levels[:k] for u in lv] + rest
     b = [u for lv in levels[k + 1 :] for u in lv]
+    by_number = _number_cut(neighbours, piece, inside)
+    if len(by_number[2]) < len(separator):
+        return by_number
     return a, b, separator
+
+
+def _number_cut(neighbours, piece, inside):
+    """`(a, b, separator)` of a piece cut between the lower and the upper half of its variable
+    numbers, the separator the smaller of the two sets of endpoints of the edges that cross.
+    Pose graphs are numbered along their trajectory: a chain whose loop closures skip ahead
+    spreads every level set of a breadth-first search along the whole chain, while the cut
+    crosses only the edges that span it."""
+    ordered = sorted(piece)
+    lower = set(ordered[: len(ordered) // 2])
+    low_ends = {u for u in lower if any(inside[v] and v not in lower for v in neighbours[u])}
+    high_ends = {v for v in ordered[len(ordered) // 2 :] if any(u in lower for u in neighbours[v])}
+    separator = low_ends if len(low_ends) <= len(high_ends) else high_ends
+    a = [u for u in ordered if u in lower and u not in separator]
+    b = [u for u in ordered if u not in lower and u not in separator]
+    return a, b, sorted(separator)
 
 
 def _minimum_degree(neighbours, piece, inside) -> list[int]:

@@ -138,6 +138,30 @@ def test_analysis_of_a_grid():
         assert np.all((update <= buffer) & (update >= 0))
 
 
+@pytest.mark.float64("compares with a float64 dense solve to 1e-12")
+def test_a_chain_with_loop_closures_is_cut_between_its_numbers():
+    """Odometry k -> k + 1 and loop closures k - 10 -> k at every fifth k: every level set of
+    a breadth-first search spreads along the chain, while the cut between poses 49 and 50 is
+    crossed by three edges, whose upper ends (50 and 55) separate the graph; the solve stays
+    exact."""
+    n = 100
+    links = np.array([(k, k + 1) for k in range(n - 1)] + [(k - 10, k) for k in range(10, n, 5)])
+    pattern = _sparse.analyse(np.full(n, 6), [links, np.array([[0]])], [(6, 6), (6,)])
+    assert sorted(pattern.order[-2:].tolist()) == [50, 55]  # eliminated last: the separator
+    rng = np.random.default_rng(8)
+    J = rng.normal(size=(len(links), 7, 12))
+    blocks = [np.einsum("mrd,mre->mde", J, J), np.eye(6)[None]]
+    A = np.zeros((6 * n, 6 * n))
+    for (i, j), B in zip(links, blocks[0], strict=True):
+        cols = np.concatenate([6 * i + np.arange(6), 6 * j + np.arange(6)])
+        A[np.ix_(cols, cols)] += B
+    A[:6, :6] += np.eye(6)
+    rhs = rng.normal(size=6 * n)
+    x = jax.jit(lambda b, r: _solve(pattern, b, r, 0.5))(blocks, rhs)
+    ref = np.linalg.solve(A + 0.5 * np.eye(6 * n), rhs)
+    np.testing.assert_allclose(x, ref, rtol=0, atol=1e-12 * np.abs(ref).max())
+
+
 def test_errors_in_a_singular_matrix_show_as_nan():
     """A matrix that is not positive definite gives a NaN solution, not a wrong finite one."""
     width, groups, group_widths, blocks, A = _problem(3, 30, 10)
