@@ -135,7 +135,7 @@ def _q_block(xi: jax.Array) -> jax.Array:
     Barfoot's products of `P = hat(omega)` and `V = hat(v)` reduced by
     `hat(a) hat(b) = b a^T - (a . b) I` (so `PVP = -s P`, `P^2 V = u omega^T - s P`,
     `V P^2 = -omega u^T - s P` and `u omega^T - omega u^T = hat(omega x u)`, with
-    `s = omega . v`, `u = omega x v`, `omega x u = s omega - t^2 v`):
+    `t = |omega|`, `s = omega . v`, `u = omega x v`, `omega x u = s omega - t^2 v`):
     `Q = hat((1/2 - e t^2) v + (2e - c) s omega) + c (v omega^T + omega v^T)
     - 2 f s omega omega^T + 2 s (f t^2 - c) I`. A few outer products instead of nine 3x3
     products, which XLA CPU fused into each other's entries (benchmarks/NOTES.md, "least
