@@ -35,6 +35,7 @@ jax.config.update("jax_enable_x64", True)
 
 import gtsam  # noqa: E402
 from _memory import solve_memory  # noqa: E402
+from _timing import median_seconds  # noqa: E402
 
 import jaxframes as jf  # noqa: E402
 from jaxframes import lsq  # noqa: E402
@@ -311,16 +312,8 @@ def bench_parts(name: str, repeats: int) -> None:
     # The between factors' residuals and Jacobians at the start, as one iteration computes them.
     linearise = jax.jit(jax.vmap(_lsq._between_linearise))
     args = (T0[edges[:, 0]], T0[edges[:, 1]], factors[0].data)
-    jax.block_until_ready(linearise(*args))
-    times = []
-    for _ in range(max(repeats, 5)):
-        start = time.perf_counter()
-        jax.block_until_ready(linearise(*args))
-        times.append(time.perf_counter() - start)
-    print(
-        f"  between linearisation ({len(edges)} factors): median {1e3 * np.median(times):.1f} ms, "
-        f"best {1e3 * min(times):.1f} ms"
-    )
+    seconds = median_seconds(linearise, args, max(repeats, 5))
+    print(f"  between linearisation ({len(edges)} factors): median {1e3 * seconds:.1f} ms")
     for upto in ("assemble", "factorise", "solve"):
         run = parts(upto)
         start = time.perf_counter()

@@ -249,12 +249,7 @@ def _between_linearise(T_i: jax.Array, T_j: jax.Array, Z: jax.Array):
     R_t = transpose(T_ij[..., :3, :3])
     AR = matmul(A, R_t)
     upper = matmul(B, R_t) - matmul(AR, _so3.hat(T_ij[..., :3, 3]))
-    zero = jnp.zeros_like(A)
-    rows = [
-        jnp.concatenate([-AR, -upper, A, B], axis=-1),
-        jnp.concatenate([zero, -AR, zero, A], axis=-1),
-    ]
-    return e, jnp.concatenate(rows, axis=-2)
+    return e, jnp.concatenate([-_se3._blocks(AR, upper), _se3._blocks(A, B)], axis=-1)
 
 
 def _prior_residual(T: jax.Array, Z: jax.Array) -> jax.Array:

@@ -375,12 +375,13 @@ def _number_cut(neighbours, piece, inside):
     spreads every level set of a breadth-first search along the whole chain, while the cut
     crosses only the edges that span it."""
     ordered = sorted(piece)
-    lower = set(ordered[: len(ordered) // 2])
-    low_ends = {u for u in lower if any(inside[v] and v not in lower for v in neighbours[u])}
-    high_ends = {v for v in ordered[len(ordered) // 2 :] if any(u in lower for u in neighbours[v])}
+    low, high = ordered[: len(ordered) // 2], ordered[len(ordered) // 2 :]
+    lower = set(low)
+    low_ends = {u for u in low if any(inside[v] and v not in lower for v in neighbours[u])}
+    high_ends = {v for v in high if any(u in lower for u in neighbours[v])}
     separator = low_ends if len(low_ends) <= len(high_ends) else high_ends
-    a = [u for u in ordered if u in lower and u not in separator]
-    b = [u for u in ordered if u not in lower and u not in separator]
+    a = [u for u in low if u not in separator]
+    b = [u for u in high if u not in separator]
     return a, b, sorted(separator)
 
 
