@@ -1,5 +1,6 @@
-"""Compile time of jaxframes' largest programs under XLA CPU's default emitters and under
-`FAST_COMPILE_OPTIONS` (its loop emitters), with the warm run time of each, one process.
+"""Compile time of jaxframes' largest programs under XLA's default options and under the
+options each compiles with (`pose.FAST_COMPILE_OPTIONS`: XLA CPU's loop emitters;
+`lsq.FAST_COMPILE_OPTIONS`: those and LLVM's -O2), with the warm run time of each, one process.
 
     python benchmarks/bench_compile.py                 # ransac and sphere2500
     python benchmarks/bench_compile.py --only ransac
@@ -23,15 +24,13 @@ import bench_ransac
 import jax
 import numpy as np
 
-from jaxframes import _lsq, _ransac, _xla_cpu, lsq, pose
+from jaxframes import _lsq, _ransac, lsq, pose
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 from _compiled import captured  # noqa: E402
 from _timing import median_seconds  # noqa: E402
 
 jax.config.update("jax_enable_x64", True)
-
-CONFIGS = {"default emitters": None, "FAST_COMPILE_OPTIONS": _xla_cpu.FAST_COMPILE_OPTIONS}
 
 
 def _captured(module, name: str, call):
@@ -56,10 +55,11 @@ def _lsq_program():
 PROGRAMS = {"ransac": _ransac_program, "sphere2500": _lsq_program}
 
 
-def bench(name: str, repeats: int) -> list[dict]:
+def bench(name: str, repeats: int, reverse: bool = False) -> list[dict]:
     program, args = PROGRAMS[name]()
+    configs = [("default", None), ("FAST_COMPILE_OPTIONS", program.options)]
     rows = []
-    for config, options in CONFIGS.items():
+    for config, options in configs[::-1] if reverse else configs:
         jax.clear_caches()  # (also drops the previous configuration's program)
         f = jax.jit(program.fn, compiler_options=options, **program.jit_options)
         start = time.perf_counter()
@@ -84,12 +84,15 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--only", nargs="*", default=list(PROGRAMS), choices=list(PROGRAMS))
     parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument(
+        "--reverse", action="store_true", help="compile under the programs' options first"
+    )
     args = parser.parse_args()
     print(f"jax {jax.__version__}, {jax.devices()[0].platform}")
-    print("| program | emitters | lowering s | XLA compile s | warm run s |")
+    print("| program | options | lowering s | XLA compile s | warm run s |")
     print("| --- | --- | ---: | ---: | ---: |")
     for name in args.only:
-        for r in bench(name, args.repeats):
+        for r in bench(name, args.repeats, args.reverse):
             print(
                 f"| {r['program']} | {r['config']} | {r['lower']:.1f} | {r['xla']:.1f} | "
                 f"{r['warm']:.3f} |",

@@ -28,7 +28,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax.typing import ArrayLike
 
-from . import _camera, _frames, _planar, _se3, _so3, _sparse
+from . import _camera, _frames, _planar, _se3, _so3, _sparse, _xla_cpu
 from ._groups import GROUPS, KINDS
 from ._jit import _is_tracer
 from ._matrix import matmul, transpose
@@ -36,6 +36,7 @@ from ._pose import _RUNNING, LOSSES, _ok, _robust, _status
 from ._xla_cpu import FastCompileJit, materialize
 
 __all__ = [
+    "FAST_COMPILE_OPTIONS",
     "Factor",
     "KINDS",
     "LINEAR_SOLVERS",
@@ -58,6 +59,13 @@ _FRONT_LIMIT = 10**8
 # "schur" holds the reduced system and the (reduced x eliminated) coupling densely: at most
 # this many entries.
 _SCHUR_LIMIT = 10**8
+
+#: XLA options under which `solve` compiles when called outside a trace: XLA CPU's loop
+#: emitters (`pose.FAST_COMPILE_OPTIONS`) and LLVM's second optimisation level instead of its
+#: third, which compile a solve in about half the time of XLA's defaults and run it as fast
+#: (benchmarks/NOTES.md, "compile time"). Inside your own `jax.jit`, pass them there:
+#: `jax.jit(f, compiler_options=jaxframes.lsq.FAST_COMPILE_OPTIONS)`.
+FAST_COMPILE_OPTIONS = {**_xla_cpu.FAST_COMPILE_OPTIONS, "xla_backend_optimization_level": 2}
 
 
 @functools.partial(
@@ -1042,7 +1050,11 @@ jax.tree_util.register_dataclass(
 )
 
 
+@functools.partial(jax.jit, static_argnums=1)
 def _linearise(factors, layout, values, free):
+    """The factors' Jacobian blocks, the cost and the gradient at `values`. A jit, so that
+    `_solve`'s two uses (the loop state's shapes, the loop body) trace it once: JAX caches the
+    trace, and XLA inlines it."""
     blocks, cost = [], 0.0
     for f in factors:
         block, c = _linearise_group(f, layout, values, free)
@@ -1216,13 +1228,13 @@ def _iterate(state: _State, factors, layout: _Layout, free, index, options: _Opt
     )
 
 
-@functools.partial(FastCompileJit, static_argnames=("options",))
+@functools.partial(FastCompileJit, options=FAST_COMPILE_OPTIONS, static_argnames=("options",))
 def _solve(values, factors, fixed, index, options: _Options) -> Result:
     layout = _layout(values, options.kinds)
     free = _free(layout, fixed, values)
     dtype = free.dtype
     # Shapes of the linearisation, for the loop state (the first iteration evaluates the start).
-    shapes = jax.eval_shape(lambda v: _linearise(factors, layout, v, free), values)
+    shapes = jax.eval_shape(_linearise, factors, layout, values, free)
     blocks, _, g = jax.tree_util.tree_map(lambda a: jnp.zeros(a.shape, a.dtype), shapes)
     zero = jnp.zeros((), dtype)
     state = _State(

@@ -71,14 +71,16 @@ class Pattern:
     Attributes:
       shape: the static `Shape`.
       index: the int32 index arrays, a pytree for `factorise` / `solve` / `assemble`:
-        "position" (size,): the place of each unknown in the elimination order;
+        "position" (size,): the place of each unknown in the triangular solves' vector, which
+        holds each batch's eliminated unknowns side by side, padded to the batch's width (the
+        unknowns in elimination order, with gaps), then a zero sink;
         "diagonal" (size,): the buffer entry of each unknown's diagonal;
         "padding" (p,): the buffer entries of the padded diagonals;
         "entries": per group, (m, D, D / w) the buffer entry of each window of `w` entries of
         its (D x D) blocks, w = `Shape.window`;
-        "levels": per level, "eliminated" (fronts, k) and "remaining" (fronts, r) the places of
-        each front's unknowns (`size` for padding), "update" (fronts, r, r / w) the buffer entry in
-        the parent's front of each entry of the Schur complement (`buffer` for padding).
+        "levels": per level, "remaining" (fronts, r) the places of each front's updated
+        unknowns (the sink for padding), "update" (fronts, r, r / w) the buffer entry in the
+        parent's front of each entry of the Schur complement (`buffer` for padding).
       order: the variables in elimination order.
       factor_entries: the number of entries of the supernodal factor (unpadded, both
         triangles of each front counted once).
@@ -174,12 +176,19 @@ def analyse(
     def local(s, r):
         return starts_sorted[np.searchsorted(keys_sorted, s * n + r)]
 
-    new_start = np.concatenate([[0], np.cumsum(width)[:-1]])  # by rank
+    # The solve's vector: each batch's eliminated unknowns side by side, padded to the
+    # batch's width (as in its fronts), so that a batch reads and writes them as one slice.
+    place = np.empty(n, np.int64)  # by rank: the place of the variable's first unknown
+    z_start = np.cumsum([0] + [fronts * k for fronts, k, _, _ in batches])
+    for s, (first, last) in enumerate(supernodes):
+        cols = np.arange(first, last + 1)
+        within = np.concatenate([[0], np.cumsum(width[cols])[:-1]])
+        place[cols] = z_start[batch[s]] + slot[s] * batches[batch[s]][1] + within
     first_unknown = np.concatenate([[0], np.cumsum(var_width)[:-1]])  # by variable
     unknown_var = np.repeat(np.arange(n), var_width)
     unknown_sub = np.arange(shape.size) - first_unknown[unknown_var]
     unknown_rank = rank[unknown_var]
-    position = new_start[unknown_rank] + unknown_sub
+    position = place[unknown_rank] + unknown_sub
     owner = snode[unknown_rank]
     at = local(owner, unknown_rank) + unknown_sub
     diagonal = base[owner] + at * side[owner] + at
@@ -207,12 +216,11 @@ def analyse(
         entries.append(np.concatenate(blocks, axis=1).astype(np.uint32))
 
     def unknowns(ranks, pad_to):
-        out = _expand(new_start[ranks], width[ranks])
-        return np.pad(out, (0, pad_to - len(out)), constant_values=shape.size)
+        out = _expand(place[ranks], width[ranks])
+        return np.pad(out, (0, pad_to - len(out)), constant_values=z_start[-1])
 
     level_index = []
     for (fronts, k, r, _), (_, members) in zip(batches, members_of, strict=True):
-        elim = np.stack([unknowns(np.arange(*_span(supernodes[s])), k) for s in members])
         rem = np.stack([unknowns(np.asarray(rows[s], np.int64), r) for s in members])
         update = np.full((fronts, r, r // window), shape.buffer, np.int64)
         for b, s in enumerate(members):
@@ -223,13 +231,7 @@ def analyse(
             at = _expand(local(np.full(len(r_s), p), r_s), width[r_s])
             q = len(at)
             update[b, :q, : q // window] = base[p] + at[:, None] * side[p] + at[None, ::window]
-        level_index.append(
-            {
-                "eliminated": elim.astype(np.uint32),
-                "remaining": rem.astype(np.uint32),
-                "update": update.astype(np.uint32),
-            }
-        )
+        level_index.append({"remaining": rem.astype(np.uint32), "update": update.astype(np.uint32)})
     index = {
         "position": position.astype(np.uint32),
         "diagonal": diagonal.astype(np.uint32),
@@ -239,11 +241,6 @@ def analyse(
     }
     factor_entries = int(sum(e * e + e * r for e, r in zip(eliminated, remaining, strict=True)))
     return Pattern(shape=shape, index=index, order=order, factor_entries=factor_entries)
-
-
-def _span(supernode):
-    first, last = supernode
-    return first, last + 1
 
 
 def _expand(starts: np.ndarray, widths: np.ndarray) -> np.ndarray:
@@ -528,24 +525,27 @@ def factorise(pattern_shape: Shape, index: dict, buffer: jax.Array):
 
 def solve(pattern_shape: Shape, index: dict, factor, rhs: jax.Array) -> jax.Array:
     """`x` with `A x = rhs` from `factorise`'s factor of A; rhs (size,) in the unknowns' order."""
-    # The unknowns in elimination order, and a zero sink at the end for padding.
-    z = jnp.zeros((pattern_shape.size + 1,), rhs.dtype)
+    # Each batch's eliminated unknowns are one slice of `z` (its fronts' widths side by side),
+    # the unknowns they update are gathered from and scattered to the slices of later batches.
+    levels = pattern_shape.levels
+    starts = np.cumsum([0] + [fronts * k for fronts, k, _, _ in levels]).tolist()
+    z = jnp.zeros((starts[-1] + 1,), rhs.dtype)
     z = z.at[index["position"]].set(rhs, mode="promise_in_bounds")
-    for (L11, L21), level in zip(factor, index["levels"], strict=True):
-        cols, rows = level["eliminated"], level["remaining"]
-        y = jax.lax.linalg.triangular_solve(
-            L11, _get(z, cols)[..., None], left_side=True, lower=True
-        )[..., 0]
-        z = z.at[cols].set(y, mode="promise_in_bounds")
+    batches = list(zip(factor, index["levels"], levels, starts[:-1], strict=True))
+    for (L11, L21), level, (fronts, k, _, _), start in batches:
+        rows = level["remaining"]
+        b = z[start : start + fronts * k].reshape(fronts, k, 1)
+        y = jax.lax.linalg.triangular_solve(L11, b, left_side=True, lower=True)[..., 0]
+        z = jax.lax.dynamic_update_slice(z, y.reshape(-1), (start,))
         if rows.shape[1]:
             z = z.at[rows].add(-jnp.einsum("brk,bk->br", L21, y), mode="promise_in_bounds")
-    for (L11, L21), level in zip(factor[::-1], index["levels"][::-1], strict=True):
-        cols, rows = level["eliminated"], level["remaining"]
-        b = _get(z, cols)
+    for (L11, L21), level, (fronts, k, _, _), start in batches[::-1]:
+        rows = level["remaining"]
+        b = z[start : start + fronts * k].reshape(fronts, k)
         if rows.shape[1]:
             b = b - jnp.einsum("brk,br->bk", L21, _get(z, rows))
         x = jax.lax.linalg.triangular_solve(
             L11, b[..., None], left_side=True, lower=True, transpose_a=True
         )[..., 0]
-        z = z.at[cols].set(x, mode="promise_in_bounds")
+        z = jax.lax.dynamic_update_slice(z, x.reshape(-1), (start,))
     return _get(z, index["position"])

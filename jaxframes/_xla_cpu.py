@@ -72,40 +72,41 @@ CPU_COMPILER_OPTIONS = {
 }
 
 
-#: XLA option under which jaxframes' largest programs (`pose.ransac`, `lsq.solve`) compile when
-#: called outside a trace: XLA CPU's loop emitters instead of its newer fusion emitters, which
-#: compile these programs in about a third less time and run them as fast (benchmarks/NOTES.md,
+#: XLA option under which `pose.ransac` compiles when called outside a trace (`lsq.solve` adds
+#: one of its own): XLA CPU's loop emitters instead of its newer fusion emitters, which compile
+#: these programs in about a third less time and run them as fast (benchmarks/NOTES.md,
 #: "compile time"). Inside your own `jax.jit`, pass them there: `jax.jit(f,
-#: compiler_options=jaxframes.lsq.FAST_COMPILE_OPTIONS)`. Plain twin: no options.
+#: compiler_options=jaxframes.pose.FAST_COMPILE_OPTIONS)`. Plain twin: no options.
 FAST_COMPILE_OPTIONS = {"xla_cpu_use_fusion_emitters": False}
 
 
 @functools.cache
-def _fast_compile_options() -> dict[str, Any] | None:
-    """`FAST_COMPILE_OPTIONS` if this XLA knows them (a release may drop the option), else
-    None; asked once, by compiling a trivial program."""
+def _known_options(options: tuple[tuple[str, Any], ...]) -> dict[str, Any] | None:
+    """`dict(options)` if this XLA knows them all (a release may drop one), else None; asked
+    once per set of options, by compiling a trivial program."""
     try:
-        jax.jit(jnp.negative, compiler_options=FAST_COMPILE_OPTIONS).lower(1.0).compile()
+        jax.jit(jnp.negative, compiler_options=dict(options)).lower(1.0).compile()
     except jax.errors.JaxRuntimeError:
         return None
-    return dict(FAST_COMPILE_OPTIONS)
+    return dict(options)
 
 
 class FastCompileJit:
-    """`jax.jit(fn, **jit_options)`, compiled under `FAST_COMPILE_OPTIONS` where XLA has them
-    when called outside a trace (JAX takes compiler options on a top-level jit only; inside a
-    caller's trace it is the plain jit, inlined). The options' jit is built at the first call
-    or `lower`, so importing jaxframes starts no backend. Plain twin: `jax.jit(fn,
-    **jit_options)`."""
+    """`jax.jit(fn, **jit_options)`, compiled under `options` (`FAST_COMPILE_OPTIONS` unless
+    given) where XLA has them when called outside a trace (JAX takes compiler options on a
+    top-level jit only; inside a caller's trace it is the plain jit, inlined). The options'
+    jit is built at the first call or `lower`, so importing jaxframes starts no backend. Plain
+    twin: `jax.jit(fn, **jit_options)`."""
 
-    def __init__(self, fn: Callable, **jit_options: Any):
+    def __init__(self, fn: Callable, options: dict[str, Any] | None = None, **jit_options: Any):
         functools.update_wrapper(self, fn)
         self.fn, self.jit_options, self._jitted = fn, jit_options, None
+        self.options = dict(FAST_COMPILE_OPTIONS if options is None else options)
         self._plain = jax.jit(fn, **jit_options)
 
     def _jit(self):
         if self._jitted is None:
-            options = _fast_compile_options()
+            options = _known_options(tuple(sorted(self.options.items())))
             self._jitted = jax.jit(self.fn, compiler_options=options, **self.jit_options)
         return self._jitted
 

@@ -4,6 +4,7 @@ Levenberg-Marquardt or Powell's dogleg (see `solve`)."""
 
 from ._bundle import ColmapProblem as ColmapProblem
 from ._bundle import colmap_problem as colmap_problem
+from ._lsq import FAST_COMPILE_OPTIONS as FAST_COMPILE_OPTIONS
 from ._lsq import KINDS as KINDS
 from ._lsq import LINEAR_SOLVERS as LINEAR_SOLVERS
 from ._lsq import METHODS as METHODS
@@ -16,7 +17,6 @@ from ._lsq import factor as factor
 from ._lsq import prior as prior
 from ._lsq import reprojection as reprojection
 from ._lsq import solve as solve
-from ._xla_cpu import FAST_COMPILE_OPTIONS as FAST_COMPILE_OPTIONS
 
 __all__ = [
     "FAST_COMPILE_OPTIONS",

@@ -116,7 +116,8 @@ def test_gradient_equals_the_dense_solves():
 
 def test_analysis_of_a_grid():
     """On a 2D grid, nested dissection factors with far less fill than the natural (banded)
-    order, every variable is placed once, and each front's updates land in its parent."""
+    order, every variable and unknown is placed once, and each front's updates land in its
+    parent."""
     side = 24
     ids = np.arange(side * side).reshape(side, side)
     links = np.concatenate(
@@ -127,8 +128,11 @@ def test_analysis_of_a_grid():
     )
     pattern = _sparse.analyse(np.full(side * side, 6), [links], [(6, 6)])
     assert sorted(pattern.order.tolist()) == list(range(side * side))
-    position = pattern.index["position"]
-    assert sorted(position.tolist()) == list(range(6 * side * side))
+    # Each unknown has a place of its own in the solves' vector, in its batch's slice.
+    position = pattern.index["position"].astype(np.int64)
+    assert len(np.unique(position)) == 6 * side * side
+    padded = sum(fronts * k for fronts, k, _, _ in pattern.shape.levels)
+    assert position.min() >= 0 and position.max() < padded
     # The natural order's factor is a band of `side` variables: (side * 6)^2 per variable row.
     banded = side * side * 6 * (6 * side)
     assert pattern.factor_entries < 0.75 * banded

@@ -112,7 +112,8 @@ def test_materialize_is_the_identity(dtype):
 @pytest.mark.parametrize("dtype", DTYPES)
 def test_fast_compile_jit_equals_jax_jit(dtype):
     # The installed XLA knows the option (a release that drops it leaves the plain jit).
-    assert _xla_cpu._fast_compile_options() == _xla_cpu.FAST_COMPILE_OPTIONS
+    for options in (_xla_cpu.FAST_COMPILE_OPTIONS, jf.lsq.FAST_COMPILE_OPTIONS):
+        assert _xla_cpu._known_options(tuple(sorted(options.items()))) == options
 
     def f(x, power):
         return jnp.sum(jnp.sin(x) ** power, axis=-1), jnp.cumsum(x * x, axis=0)
@@ -125,10 +126,12 @@ def test_fast_compile_jit_equals_jax_jit(dtype):
         assert a.dtype == b.dtype
         np.testing.assert_allclose(a, b, rtol=rtol)
     assert fast.__name__ == "f"
-    # `lower` is the jit's under the options.
-    options = _xla_cpu.FAST_COMPILE_OPTIONS
-    explicit = jax.jit(f, static_argnums=1, compiler_options=options).lower(x, 3)
-    assert fast.lower(x, 3).compile().as_text() == explicit.compile().as_text()
+    # `lower` is the jit's under the options (the default ones, or those given).
+    for options in (_xla_cpu.FAST_COMPILE_OPTIONS, jf.lsq.FAST_COMPILE_OPTIONS):
+        given = _xla_cpu.FastCompileJit(f, options=options, static_argnums=1)
+        explicit = jax.jit(f, static_argnums=1, compiler_options=options).lower(x, 3)
+        assert given.lower(x, 3).compile().as_text() == explicit.compile().as_text()
+    assert fast.options == _xla_cpu.FAST_COMPILE_OPTIONS
     # Inside a trace it is the plain jit (JAX refuses options on a nested one).
     for a, b in zip(jax.jit(fast, static_argnums=1)(x, 3), plain(x, 3), strict=True):
         np.testing.assert_allclose(a, b, rtol=rtol)
