@@ -1234,7 +1234,7 @@ def _solve(values, factors, fixed, index, options: _Options) -> Result:
     free = _free(layout, fixed, values)
     dtype = free.dtype
     # Shapes of the linearisation, for the loop state (the first iteration evaluates the start).
-    shapes = jax.eval_shape(_linearise, factors, layout, values, free)
+    shapes = jax.eval_shape(lambda v: _linearise(factors, layout, v, free), values)
     blocks, _, g = jax.tree_util.tree_map(lambda a: jnp.zeros(a.shape, a.dtype), shapes)
     zero = jnp.zeros((), dtype)
     state = _State(
