@@ -178,12 +178,12 @@ def analyse(
 
     # The solve's vector: each batch's eliminated unknowns side by side, padded to the
     # batch's width (as in its fronts), so that a batch reads and writes them as one slice.
-    place = np.empty(n, np.int64)  # by rank: the place of the variable's first unknown
-    z_start = np.cumsum([0] + [fronts * k for fronts, k, _, _ in batches])
-    for s, (first, last) in enumerate(supernodes):
-        cols = np.arange(first, last + 1)
-        within = np.concatenate([[0], np.cumsum(width[cols])[:-1]])
-        place[cols] = z_start[batch[s]] + slot[s] * batches[batch[s]][1] + within
+    z_start = np.asarray(_solve_starts(batches), np.int64)
+    new_start = np.concatenate([[0], np.cumsum(width)[:-1]])  # by rank
+    first_rank = np.array([first for first, _ in supernodes], np.int64)
+    k_of = np.array([batches[j][1] for j in batch], np.int64)
+    # By rank: the place of the variable's first unknown.
+    place = z_start[batch[snode]] + (slot * k_of)[snode] + new_start - new_start[first_rank[snode]]
     first_unknown = np.concatenate([[0], np.cumsum(var_width)[:-1]])  # by variable
     unknown_var = np.repeat(np.arange(n), var_width)
     unknown_sub = np.arange(shape.size) - first_unknown[unknown_var]
@@ -241,6 +241,12 @@ def analyse(
     }
     factor_entries = int(sum(e * e + e * r for e, r in zip(eliminated, remaining, strict=True)))
     return Pattern(shape=shape, index=index, order=order, factor_entries=factor_entries)
+
+
+def _solve_starts(levels) -> list[int]:
+    """Where each batch's eliminated unknowns start in the triangular solves' vector, and its
+    length before the sink: the batches' `fronts * k` side by side."""
+    return np.cumsum([0] + [fronts * k for fronts, k, *_ in levels]).tolist()
 
 
 def _expand(starts: np.ndarray, widths: np.ndarray) -> np.ndarray:
@@ -528,7 +534,7 @@ def solve(pattern_shape: Shape, index: dict, factor, rhs: jax.Array) -> jax.Arra
     # Each batch's eliminated unknowns are one slice of `z` (its fronts' widths side by side),
     # the unknowns they update are gathered from and scattered to the slices of later batches.
     levels = pattern_shape.levels
-    starts = np.cumsum([0] + [fronts * k for fronts, k, _, _ in levels]).tolist()
+    starts = _solve_starts(levels)
     z = jnp.zeros((starts[-1] + 1,), rhs.dtype)
     z = z.at[index["position"]].set(rhs, mode="promise_in_bounds")
     batches = list(zip(factor, index["levels"], levels, starts[:-1], strict=True))

@@ -74,7 +74,7 @@ CPU_COMPILER_OPTIONS = {
 
 #: XLA option under which `pose.ransac` compiles when called outside a trace (`lsq.solve` adds
 #: one of its own): XLA CPU's loop emitters instead of its newer fusion emitters, which compile
-#: these programs in about a third less time and run them as fast (benchmarks/NOTES.md,
+#: it in about a fifth less time and run it as fast (benchmarks/NOTES.md,
 #: "compile time"). Inside your own `jax.jit`, pass them there: `jax.jit(f,
 #: compiler_options=jaxframes.pose.FAST_COMPILE_OPTIONS)`. Plain twin: no options.
 FAST_COMPILE_OPTIONS = {"xla_cpu_use_fusion_emitters": False}
