@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import platform
 import sys
 import tempfile
@@ -123,7 +124,8 @@ def main() -> None:
     print(
         {
             "platform": platform.platform(),
-            "cpus": len(jax.devices()),
+            "devices": len(jax.devices()),
+            "cores": os.cpu_count(),
             "jax": jax.__version__,
             "pycolmap": pycolmap.__version__,
             "device": jax.devices()[0].platform,

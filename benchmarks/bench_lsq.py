@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import platform
 import time
 from pathlib import Path
@@ -191,7 +192,8 @@ def _batch_problems(count: int, poses: int, seed: int = 0):
 
 
 def bench_batch(count: int, poses: int, repeats: int, tolerance: float) -> list[dict]:
-    """jaxframes' dogleg on all graphs in one vmapped call against GTSAM's optimisers in a loop
+    """jaxframes' dogleg on all graphs in one jitted call, vmapped and mapped by `lax.map`
+    (one problem after another inside the program), against GTSAM's optimisers in a loop
     (their `optimize()` calls timed; building the graphs is not)."""
     edges, Z, information, T0 = _batch_problems(count, poses)
     info = np.broadcast_to(information, (len(edges), 6, 6))
@@ -210,15 +212,21 @@ def bench_batch(count: int, poses: int, repeats: int, tolerance: float) -> list[
             cost_tolerance=tolerance,
         )
 
-    solve_all = jax.jit(jax.vmap(one))
-    start = time.perf_counter()
-    result = jax.block_until_ready(solve_all(T0, Z))
-    first = time.perf_counter() - start
-    times = []
-    for _ in range(repeats):
+    batched = {
+        "vmap": jax.jit(jax.vmap(one)),
+        "lax.map": jax.jit(lambda T, Z: jax.lax.map(lambda args: one(*args), (T, Z))),
+    }
+    runs = {}
+    for how, solve_all in batched.items():
         start = time.perf_counter()
         result = jax.block_until_ready(solve_all(T0, Z))
-        times.append(time.perf_counter() - start)
+        first = time.perf_counter() - start
+        times = []
+        for _ in range(repeats):
+            start = time.perf_counter()
+            result = jax.block_until_ready(solve_all(T0, Z))
+            times.append(time.perf_counter() - start)
+        runs[how] = result, min(times), first
     # GTSAM's tangent order is (omega, v): the same information with its blocks swapped.
     swap = np.roll(np.eye(6), 3, axis=0)
     noise = gtsam.noiseModel.Gaussian.Information(swap @ information @ swap.T)
@@ -236,19 +244,22 @@ def bench_batch(count: int, poses: int, repeats: int, tolerance: float) -> list[
             initial.insert(k, gtsam.Pose3(T0[b, k]))
         graphs.append(graph)
         initials.append(initial)
-    ours = [_gtsam_error(graphs[b], range(poses), result.values["poses"][b]) for b in range(count)]
     label = f"{count} graphs of {poses} poses"
-    rows = [
-        {
-            "file": label,
-            "who": "jaxframes lsq dogleg (cholesky), vmap",
-            "s": min(times),
-            "first_call_s": first,
-            "error": float(np.sum(ours)),
-            "iterations": int(np.max(result.iterations)),
-        }
-    ]
-    print(rows[-1], flush=True)
+    rows = []
+    for how, (result, best, first) in runs.items():
+        poses_of = result.values["poses"]
+        ours = [_gtsam_error(graphs[b], range(poses), poses_of[b]) for b in range(count)]
+        rows.append(
+            {
+                "file": label,
+                "who": f"jaxframes lsq dogleg (cholesky), {how}",
+                "s": best,
+                "first_call_s": first,
+                "error": float(np.sum(ours)),
+                "iterations": int(np.max(result.iterations)),
+            }
+        )
+        print(rows[-1], flush=True)
     for kind in ("LM", "Dogleg"):
         best, errors, iterations = None, [], []
         for _ in range(repeats):
@@ -352,7 +363,8 @@ def main() -> None:
     print(
         {
             "platform": platform.platform(),
-            "cpus": len(jax.devices()),
+            "devices": len(jax.devices()),
+            "cores": os.cpu_count(),
             "jax": jax.__version__,
             "device": jax.devices()[0].platform,
         }

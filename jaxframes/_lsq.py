@@ -1548,8 +1548,9 @@ def solve(
         dogleg trust region in the norm `|diag(J^T J)^(1/2) step|`, starting from the
         Gauss-Newton step; a rejected step costs no new factorisation).
       linear_solver: "cholesky" (sparse supernodal Cholesky factorisation of the damped
-        system after a nested-dissection ordering of the variables, analysed on the host once
-        per call; exact), "pcg" (conjugate gradients with a block-Jacobi preconditioner,
+        system after a fill-reducing ordering of the variables, nested dissection or, on
+        small problems where it gives cheaper fronts, minimum degree, analysed on the host
+        once per call; exact), "pcg" (conjugate gradients with a block-Jacobi preconditioner,
         matrix-free) or "auto" (cholesky while its fronts take at most 1e8 entries and the
         factors' indices are concrete, pcg otherwise), or, with the variables of group
         `eliminate` eliminated first (bundle adjustment's points), "schur" (the reduced

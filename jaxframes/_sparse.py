@@ -5,12 +5,14 @@ every pair of variables that some factor reads together. `analyse` works on that
 on the host: a fill-reducing order of the variables by nested dissection (George 1973; the
 separators are level sets of a breadth-first search, George and Liu 1981, ch. 8, or a cut
 between the lower and upper half of the variables' numbers where that separates with fewer,
-and the small pieces are ordered by minimum degree), the elimination tree and the structure
-of the factor (Liu 1990), supernodes (consecutive columns whose structures nest, eliminated
-together) and the index maps below. `factorise` and `solve` then run under `jit`, `vmap` and
-`grad`: the multifrontal method (Duff and Reid 1983; Liu 1992), one level of the supernodal
-elimination tree at a time, with every front of a level padded to one size so that the level
-is one batched Cholesky, one batched triangular solve and one batched product.
+and the small pieces are ordered by minimum degree; a small pattern also tries larger pieces
+and the whole graph by minimum degree and keeps the order whose fronts cost least), the
+elimination tree and the structure of the factor (Liu 1990), supernodes (consecutive columns
+whose structures nest, eliminated together) and the index maps below. `factorise` and `solve`
+then run under `jit`, `vmap` and `grad`: the multifrontal method (Duff and Reid 1983; Liu
+1992), one level of the supernodal elimination tree at a time, with every front of a level
+padded to one size so that the level is one batched Cholesky, one batched triangular solve
+and one batched product.
 
 All fronts live in one flat buffer. The front of a supernode is dense and symmetric: its
 eliminated unknowns first, padded to the level's width (padding gets a unit diagonal), then
@@ -41,6 +43,13 @@ _SMALL = 36
 # always allowed (a batch costs a few kernel launches whatever its size).
 _PADDING = 2.0
 _SLACK = 1e6
+# Patterns of at most this many variables also try minimum-degree pieces of 4 `_LEAF` and the
+# whole graph by minimum degree, and keep the order whose fronts cost least (`_Fronts.cost`):
+# nested dissection's separators are poor on short chains with loop closures.
+_TRY_LEAVES = 1000
+# The cost of a front batch's kernel launches, in flops (a few microseconds; fitted to chain
+# graphs of 100 and 200 poses, benchmarks/NOTES.md "least squares").
+_LAUNCH = 5e4
 
 
 @dataclasses.dataclass(frozen=True)
@@ -118,36 +127,17 @@ def analyse(
         np.asarray(g, np.int64).reshape(-1, len(w)) for g, w in zip(groups, arguments, strict=True)
     ]
     neighbours = _neighbours(n, reads)
-    order = _nested_dissection(neighbours)
-    rank = np.empty(n, np.int64)
-    rank[order] = np.arange(n)
-    parent, structure = _elimination_tree(neighbours, order, rank)
-    width = var_width[order]  # by rank
-    supernodes, rows = _supernodes(parent, structure, width)
-
-    # Supernodes in order of their first column are in topological order (children first).
+    # Small patterns try larger minimum-degree pieces too, the whole graph at the last.
+    leaves = [_LEAF] if n > _TRY_LEAVES else sorted({min(k, n) for k in (_LEAF, 4 * _LEAF, n)})
+    plans = [
+        _Fronts.of(neighbours, _nested_dissection(neighbours, leaf), var_width) for leaf in leaves
+    ]
+    plan = min(plans, key=lambda p: p.cost)
+    order, rank, width = plan.order, plan.rank, plan.width
+    supernodes, rows, snode, sparent = plan.supernodes, plan.rows, plan.snode, plan.sparent
+    eliminated, remaining = plan.eliminated, plan.remaining
+    batches, members_of, slot, offset = plan.batches, plan.members_of, plan.slot, plan.buffer
     count = len(supernodes)
-    snode = np.empty(n, np.int64)
-    for s, (first, last) in enumerate(supernodes):
-        snode[first : last + 1] = s
-    sparent = np.array([snode[r[0]] if r else -1 for r in rows], np.int64)
-    level = np.zeros(count, np.int64)
-    for s in range(count):
-        if sparent[s] >= 0:
-            level[sparent[s]] = max(level[sparent[s]], level[s] + 1)
-    eliminated = np.array([width[first : last + 1].sum() for first, last in supernodes], np.int64)
-    remaining = np.array([width[r].sum() if r else 0 for r in rows], np.int64)
-
-    # Batches: the fronts of a level grouped by size, padded to the largest of their group.
-    batches, members_of, slot, offset = [], [], np.empty(count, np.int64), 0
-    for lv in range(int(level.max()) + 1 if count else 0):
-        for members in _batches(np.flatnonzero(level == lv), eliminated, remaining):
-            slot[members] = np.arange(len(members))
-            k, r = int(eliminated[members].max()), int(remaining[members].max())
-            batch_of = len(batches)
-            batches.append((len(members), k, r, offset))
-            members_of.append((batch_of, members))
-            offset += len(members) * (k + r) ** 2
     window = int(np.gcd.reduce(var_width)) if n else 1
     if offset + window >= 2**32:
         raise OverflowError(
@@ -249,6 +239,67 @@ def _solve_starts(levels) -> list[int]:
     return np.cumsum([0] + [fronts * k for fronts, k, *_ in levels]).tolist()
 
 
+@dataclasses.dataclass(frozen=True)
+class _Fronts:
+    """The fronts of one elimination order: the supernodes (by rank), the rows below each,
+    their parents, the batches `(fronts, k, r, offset)` of each level with their members and
+    each supernode's slot in its batch, and the buffer's length."""
+
+    order: np.ndarray
+    rank: np.ndarray
+    width: np.ndarray  # by rank
+    supernodes: list[tuple[int, int]]
+    rows: list[list[int]]
+    snode: np.ndarray
+    sparent: np.ndarray
+    eliminated: np.ndarray
+    remaining: np.ndarray
+    batches: list[tuple[int, int, int, int]]
+    members_of: list[tuple[int, np.ndarray]]
+    slot: np.ndarray
+    buffer: int
+
+    @classmethod
+    def of(cls, neighbours, order: np.ndarray, var_width: np.ndarray) -> _Fronts:
+        n = len(order)
+        rank = np.empty(n, np.int64)
+        rank[order] = np.arange(n)
+        parent, structure = _elimination_tree(neighbours, order, rank)
+        width = var_width[order]
+        supernodes, rows = _supernodes(parent, structure, width)
+        # Supernodes in order of their first column are in topological order (children first).
+        count = len(supernodes)
+        snode = np.empty(n, np.int64)
+        for s, (first, last) in enumerate(supernodes):
+            snode[first : last + 1] = s
+        sparent = np.array([snode[r[0]] if r else -1 for r in rows], np.int64)
+        level = np.zeros(count, np.int64)
+        for s in range(count):
+            if sparent[s] >= 0:
+                level[sparent[s]] = max(level[sparent[s]], level[s] + 1)
+        eliminated = np.array([width[a : b + 1].sum() for a, b in supernodes], np.int64)
+        remaining = np.array([width[r].sum() if r else 0 for r in rows], np.int64)
+        # Batches: the fronts of a level grouped by size, padded to the largest of their group.
+        batches, members_of, slot, offset = [], [], np.empty(count, np.int64), 0
+        for lv in range(int(level.max()) + 1 if count else 0):
+            for members in _batches(np.flatnonzero(level == lv), eliminated, remaining):
+                slot[members] = np.arange(len(members))
+                k, r = int(eliminated[members].max()), int(remaining[members].max())
+                members_of.append((len(batches), members))
+                batches.append((len(members), k, r, offset))
+                offset += len(members) * (k + r) ** 2
+        fields = (rank, width, supernodes, rows, snode, sparent, eliminated, remaining)
+        return cls(order, *fields, batches, members_of, slot, offset)
+
+    @property
+    def cost(self) -> float:
+        """The estimated time of a factorisation, in flops: the padded fronts' flops, their
+        entries (each written and read about once, a float64's 8 bytes at about a flop per
+        byte) and each batch's kernel launches (`_LAUNCH`)."""
+        flops = sum(f * _work(k, r) for f, k, r, _ in self.batches)
+        return flops + 8 * self.buffer + _LAUNCH * len(self.batches)
+
+
 def _expand(starts: np.ndarray, widths: np.ndarray) -> np.ndarray:
     """The unknowns `start, ..., start + width - 1` of each (start, width), concatenated."""
     total = int(np.sum(widths))
@@ -268,9 +319,10 @@ def _neighbours(n: int, groups: Sequence[np.ndarray]) -> list[set[int]]:
     return neighbours
 
 
-def _nested_dissection(neighbours: list[set[int]]) -> np.ndarray:
+def _nested_dissection(neighbours: list[set[int]], leaf: int = _LEAF) -> np.ndarray:
     """An elimination order: each connected piece split by a separator (`_separator`), the two
-    sides ordered first (recursively) and the separator last; small pieces by minimum degree."""
+    sides ordered first (recursively) and the separator last; pieces of at most `leaf`
+    variables by minimum degree."""
     order: list[int] = []
     inside = np.zeros(len(neighbours), bool)
     pending: list[list[int] | tuple[int, ...]] = [list(range(len(neighbours)))]
@@ -283,7 +335,7 @@ def _nested_dissection(neighbours: list[set[int]]) -> np.ndarray:
             continue
         inside[item] = True
         for piece in _components(neighbours, item, inside):
-            if len(piece) <= _LEAF:
+            if len(piece) <= leaf:
                 order.extend(_minimum_degree(neighbours, piece, inside))
                 continue
             split = _separator(neighbours, piece, inside)
@@ -450,21 +502,24 @@ def _supernodes(parent, structure, width) -> tuple[list[tuple[int, int]], list[l
     return out, [sorted(x) for x in rows]
 
 
+def _work(k, r) -> float:
+    """The flops of a front: a Cholesky of its k eliminated unknowns, the solve for the r rows
+    below them and the Schur complement of those."""
+    return k**3 / 3 + k * k * r + k * r * r
+
+
 def _batches(members: np.ndarray, eliminated: np.ndarray, remaining: np.ndarray) -> list:
     """The fronts of one level split into groups padded to one size: by decreasing size, a
     front joins the current group while padding keeps the group's work within `_PADDING` of
     its fronts' own (or adds less than `_SLACK` flops)."""
-
-    def work(k, r):
-        return k**3 / 3 + k * k * r + k * r * r
 
     order = members[np.argsort(-(eliminated[members] + remaining[members]), kind="stable")]
     groups, current = [], []
     for s in order.tolist():
         trial = current + [s]
         k, r = eliminated[trial].max(), remaining[trial].max()
-        own = sum(work(eliminated[t], remaining[t]) for t in trial)
-        padded = len(trial) * work(k, r)
+        own = sum(_work(eliminated[t], remaining[t]) for t in trial)
+        padded = len(trial) * _work(k, r)
         if current and padded > _PADDING * own + _SLACK:
             groups.append(np.asarray(current))
             trial = [s]

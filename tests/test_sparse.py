@@ -146,12 +146,28 @@ def test_analysis_of_a_grid():
 def test_a_chain_with_loop_closures_is_cut_between_its_numbers():
     """Odometry k -> k + 1 and loop closures k - 10 -> k at every fifth k: every level set of
     a breadth-first search spreads along the chain, while the cut between poses 49 and 50 is
-    crossed by three edges, whose upper ends (50 and 55) separate the graph; the solve stays
+    crossed by three edges, whose upper ends (50 and 55) separate the graph. Nested dissection
+    down to pieces of 16 poses pads the fronts to several times the flops of larger pieces
+    ordered by minimum degree, and the analysis keeps the cheapest order; the solve stays
     exact."""
     n = 100
     links = np.array([(k, k + 1) for k in range(n - 1)] + [(k - 10, k) for k in range(10, n, 5)])
-    pattern = _sparse.analyse(np.full(n, 6), [links, np.array([[0]])], [(6, 6), (6,)])
-    assert sorted(pattern.order[-2:].tolist()) == [50, 55]  # eliminated last: the separator
+    width = np.full(n, 6)
+    neighbours = _sparse._neighbours(n, [links, np.array([[0]])])
+    dissected = _sparse._nested_dissection(neighbours, 16)
+    assert sorted(dissected[-2:].tolist()) == [50, 55]  # eliminated last: the separator
+    plans = [
+        _sparse._Fronts.of(neighbours, _sparse._nested_dissection(neighbours, leaf), width)
+        for leaf in (16, 64, n)
+    ]
+    chosen = min(plans, key=lambda p: p.cost)
+    pattern = _sparse.analyse(width, [links, np.array([[0]])], [(6, 6), (6,)])
+    np.testing.assert_array_equal(pattern.order, chosen.order)
+
+    def flops(plan):
+        return sum(fronts * _sparse._work(k, r) for fronts, k, r, _ in plan.batches)
+
+    assert flops(chosen) < 0.5 * flops(plans[0])
     rng = np.random.default_rng(8)
     J = rng.normal(size=(len(links), 7, 12))
     blocks = [np.einsum("mrd,mre->mde", J, J), np.eye(6)[None]]
