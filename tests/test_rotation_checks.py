@@ -166,11 +166,17 @@ def test_the_check_agrees_with_is_rigid(dtype):
 
 
 def _primitives(jaxpr) -> set[str]:
+    """The names of the primitives in jaxpr and in the jaxprs its equations hold (loops,
+    conditionals, custom derivatives)."""
     names = set()
     for eqn in jaxpr.eqns:
         names.add(eqn.primitive.name)
-        for sub in jax.extend.core.jaxprs_in_params(eqn.params):
-            names |= _primitives(sub)
+        for value in eqn.params.values():
+            for item in value if isinstance(value, (tuple, list)) else (value,):
+                if isinstance(item, jax.extend.core.ClosedJaxpr):
+                    names |= _primitives(item.jaxpr)
+                elif isinstance(item, jax.extend.core.Jaxpr):
+                    names |= _primitives(item)
     return names
 
 

@@ -611,3 +611,44 @@ def test_refine_single_problem_kernel_count(dtype):
     for role, kernels, ready in report:
         assert kernels <= KERNELS_AT_MOST[role], (role, kernels, report)
         assert ready <= READY_AT_MOST, (role, ready, report)
+
+
+# Two batched Cholesky factorisations and two triangular solves in one program, called
+# repeatedly: under jaxlib 0.10.0-0.10.2 the LAPACK kernels split a batch over XLA's thread
+# pool and block the pool's threads waiting for it, and the program never finishes (within
+# about 100 calls on two cores). pyproject.toml keeps JAX below 0.10 for that reason.
+_LAPACK_BATCHES = """
+import jax, jax.numpy as jnp
+jax.config.update("jax_enable_x64", True)
+
+def f(A1, A2, b1, b2):
+    L1, L2 = jnp.linalg.cholesky(A1), jnp.linalg.cholesky(A2)
+    x1 = jax.lax.linalg.triangular_solve(L1, b1, left_side=True, lower=True)
+    x2 = jax.lax.linalg.triangular_solve(L2, b2, left_side=True, lower=True)
+    return x1.sum() + x2.sum()
+
+k = jax.random.normal(jax.random.key(0), (1024, 12, 12))
+A, b = k @ k.transpose(0, 2, 1) + 12 * jnp.eye(12), jnp.ones((1024, 12, 3))
+g = jax.jit(f)
+for _ in range(400):
+    jax.block_until_ready(g(A, A + 1, b, b + 1))
+"""
+
+
+@pytest.mark.skipif(
+    jax.default_backend() != "cpu",
+    reason=f"runs XLA CPU's LAPACK kernels; the default backend is {jax.default_backend()}",
+)
+def test_batched_lapack_calls_in_one_program_finish():
+    """The installed jaxlib runs batched LAPACK calls inside one program to the end (a deadlock
+    in its thread pool would leave every later sparse factorisation hanging)."""
+    import subprocess
+    import sys
+
+    try:
+        done = subprocess.run(
+            [sys.executable, "-c", _LAPACK_BATCHES], capture_output=True, text=True, timeout=120
+        )
+    except subprocess.TimeoutExpired:
+        pytest.fail(f"batched LAPACK calls hang under jaxlib {jax.lib.__version__}")
+    assert done.returncode == 0, done.stderr
