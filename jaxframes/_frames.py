@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import operator
 from collections.abc import Callable, Sequence
+from typing import cast
 
 import jax
 import jax.numpy as jnp
@@ -291,7 +292,7 @@ def _inverse_scalars_of(T: jax.Array, where: str, name: str, stack: Callable):
     if _checking._enabled():  # the determinant only for the message
         numerator, pivot = det3_pivoted(m)
         _checking.invertible(singular, numerator / jnp.where(pivot == 0, 1, pivot), where, name)
-    return m, t, inv_scale, jnp.where(singular, 0, inv_det), singular
+    return m, t, inv_scale, cast(jax.Array, jnp.where(singular, 0, inv_det)), singular
 
 
 def _inverse_entries(

@@ -21,7 +21,7 @@ from __future__ import annotations
 import dataclasses
 import functools
 from collections.abc import Callable, Mapping, Sequence
-from typing import Any
+from typing import Any, cast
 
 import jax
 import jax.numpy as jnp
@@ -400,7 +400,9 @@ def _reprojection_linearise(T: jax.Array, X: jax.Array, data, model: str = "open
     else:
         distorted, jacobian = _camera._distort_with_jacobian(xy, distortion, model)
         D = jnp.concatenate(jacobian).reshape(2, 2)
-    r = jnp.where(valid, _camera._pixels_from_normalized(K, distorted) - uv, jnp.nan)
+    r = cast(
+        jax.Array, jnp.where(valid, _camera._pixels_from_normalized(K, distorted) - uv, jnp.nan)
+    )
     zero = jnp.zeros((), P.dtype)
     d_xy = jnp.stack(
         [
@@ -1190,8 +1192,8 @@ def _iterate(state: _State, factors, layout: _Layout, free, index, options: _Opt
     gain = decrease / jnp.where(state.predicted > 0, state.predicted, 1.0)
     values = _where(accept, state.trial, state.values)
     blocks = _where(accept, blocks, state.blocks)
-    best_cost = jnp.where(accept, cost, state.cost)
-    g = jnp.where(accept, g, state.g)
+    best_cost = cast(jax.Array, jnp.where(accept, cost, state.cost))
+    g = cast(jax.Array, jnp.where(accept, g, state.g))
     step = _lm_step if options.method == "lm" else _dogleg_step
     x, solved, k, memory, stuck = step(state, accept, gain, blocks, g, layout, free, index, options)
     iteration = state.iteration + 1

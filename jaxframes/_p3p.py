@@ -198,6 +198,8 @@ def _misfit(depths: jax.Array, c: jax.Array, a: jax.Array) -> tuple[jax.Array, j
 def _polish(depths: jax.Array, c: jax.Array, a: jax.Array, steps: int) -> jax.Array:
     """Newton steps on `Q_ij(l) = a_ij` (three equations, three unknowns), each taken only where
     it decreases the misfit (near a double root the Jacobian is nearly singular)."""
+    r: jax.Array
+    J: jax.Array
     r, J = _misfit(depths, c, a)
     for _ in range(steps):
         step = jnp.sum(adjugate3(J) * r[..., None, :], axis=-1) / det3(J)[..., None]

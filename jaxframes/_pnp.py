@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from typing import cast
 
 import jax
 import jax.numpy as jnp
@@ -71,8 +72,8 @@ def _pnp_one(K, P, uv, mask, distortion, model="opencv"):
     finite = jnp.all(jnp.isfinite(P), -1) & jnp.all(jnp.isfinite(uv), -1)
     invalid = jnp.any(mask & ~finite) | ~jnp.all(jnp.isfinite(K))
     w = (mask & finite).astype(dtype)
-    P = jnp.where(w[:, None] > 0, P, 0.0)
-    uv = jnp.where(w[:, None] > 0, uv, 0.0)
+    P = cast(jax.Array, jnp.where(w[:, None] > 0, P, 0.0))
+    uv = cast(jax.Array, jnp.where(w[:, None] > 0, uv, 0.0))
     count = jnp.sum(w)
     # Normalised image coordinates.
     xy = _normalized_from_pixels(K, uv)

@@ -28,6 +28,7 @@ from __future__ import annotations
 import dataclasses
 import enum
 import functools
+from typing import cast
 
 import jax
 import jax.numpy as jnp
@@ -189,7 +190,9 @@ def _problem(K, P, uv, mask, dist, loss_scale) -> _Problem:
     """The `_Problem` of flattened (B, ...) inputs; unusable points get zero data."""
     coordinates = [P[..., 0], P[..., 1], P[..., 2], uv[..., 0], uv[..., 1]]
     use = _xla_cpu.all_of([mask] + [jnp.isfinite(c) for c in coordinates])
-    data = jnp.stack([jnp.where(use, c, 0.0) for c in coordinates] + [use.astype(P.dtype)])
+    data = jnp.stack(
+        [cast(jax.Array, jnp.where(use, c, 0.0)) for c in coordinates] + [use.astype(P.dtype)]
+    )
     # Materialised as one array and read as such: XLA would otherwise split it into its rows
     # in the loop, or recompute it from the interleaved inputs in each later pass.
     return _Problem(K=K, data=_xla_cpu.materialize(data), distortion=dist, loss_scale=loss_scale)

@@ -16,6 +16,7 @@ from __future__ import annotations
 import dataclasses
 import functools
 import math
+from typing import cast
 
 import jax
 import jax.numpy as jnp
@@ -151,8 +152,8 @@ def _search(options: _Options, K, P, uv, usable, dist, key):
         cost = jnp.where(valid, _msac(e2, usable, options.threshold), jnp.inf)
         k = jnp.argmin(cost)
         better = cost[k] < best_cost
-        best_cost = jnp.where(better, cost[k], best_cost)
-        best_T = jnp.where(better, T[k], best_T)
+        best_cost = cast(jax.Array, jnp.where(better, cost[k], best_cost))
+        best_T = cast(jax.Array, jnp.where(better, T[k], best_T))
         count = jnp.sum(usable & (e2[k] < options.threshold**2), dtype=jnp.int32)
         required = jnp.where(better, _required_rounds(count, n, options.confidence), required)
         return key, rounds + options.samples_per_step, best_cost, best_T, required
@@ -204,7 +205,7 @@ def _ransac_flat(options: _Options, K, P, uv, mask, dist, key) -> RansacResult:
         result = refine(
             K, T, P, uv, mask=inliers, distortion=dist, distortion_model=options.distortion_model
         )
-        T = jnp.where(result.ok[:, None, None], result.T_cam_world, T)
+        T = cast(jax.Array, jnp.where(result.ok[:, None, None], result.T_cam_world, T))
         refined_ok, refined_status = result.ok, result.status
         inliers = _inliers(options, K, T, P, uv, usable, dist)
     count = jnp.sum(inliers, axis=-1, dtype=jnp.int32)
@@ -216,7 +217,7 @@ def _ransac_flat(options: _Options, K, P, uv, mask, dist, key) -> RansacResult:
     status = jnp.where(n < 4, Status.TOO_FEW_POINTS, status)
     status = jnp.where(invalid, Status.INVALID_INPUT, status)
     ok = _ok(status)
-    T = jnp.where(ok[:, None, None], T, jnp.eye(4, dtype=T.dtype))
+    T = cast(jax.Array, jnp.where(ok[:, None, None], T, jnp.eye(4, dtype=T.dtype)))
     return RansacResult(T, inliers & ok[:, None], jnp.where(ok, count, 0), rounds, ok, status)
 
 
