@@ -292,12 +292,16 @@ class _Fronts:
         return cls(order, *fields, batches, members_of, slot, offset)
 
     @property
+    def flops(self) -> float:
+        """The flops of a factorisation, padding included."""
+        return sum(fronts * _work(k, r) for fronts, k, r, _ in self.batches)
+
+    @property
     def cost(self) -> float:
         """The estimated time of a factorisation, in flops: the padded fronts' flops, their
         entries (each written and read about once, a float64's 8 bytes at about a flop per
         byte) and each batch's kernel launches (`_LAUNCH`)."""
-        flops = sum(f * _work(k, r) for f, k, r, _ in self.batches)
-        return flops + 8 * self.buffer + _LAUNCH * len(self.batches)
+        return self.flops + 8 * self.buffer + _LAUNCH * len(self.batches)
 
 
 def _expand(starts: np.ndarray, widths: np.ndarray) -> np.ndarray:

@@ -163,11 +163,7 @@ def test_a_chain_with_loop_closures_is_cut_between_its_numbers():
     chosen = min(plans, key=lambda p: p.cost)
     pattern = _sparse.analyse(width, [links, np.array([[0]])], [(6, 6), (6,)])
     np.testing.assert_array_equal(pattern.order, chosen.order)
-
-    def flops(plan):
-        return sum(fronts * _sparse._work(k, r) for fronts, k, r, _ in plan.batches)
-
-    assert flops(chosen) < 0.5 * flops(plans[0])
+    assert chosen.flops < 0.5 * plans[0].flops
     rng = np.random.default_rng(8)
     J = rng.normal(size=(len(links), 7, 12))
     blocks = [np.einsum("mrd,mre->mde", J, J), np.eye(6)[None]]
