@@ -12,6 +12,8 @@ from __future__ import annotations
 
 import dataclasses
 import importlib.util
+import subprocess
+import sys
 from pathlib import Path
 
 import jax
@@ -642,9 +644,6 @@ for _ in range(400):
 def test_batched_lapack_calls_in_one_program_finish():
     """The installed jaxlib runs batched LAPACK calls inside one program to the end (a deadlock
     in its thread pool would leave every later sparse factorisation hanging)."""
-    import subprocess
-    import sys
-
     try:
         done = subprocess.run(
             [sys.executable, "-c", _LAPACK_BATCHES], capture_output=True, text=True, timeout=120
