@@ -22,6 +22,7 @@ of `--repeats`.
 from __future__ import annotations
 
 import argparse
+import itertools
 import json
 import os
 import platform
@@ -376,12 +377,12 @@ def main() -> None:
     if args.memory:
         for name in args.files:
             _, _, _, T0, factors = _problem(name)
-            for method in args.methods:
-                memory = solve_memory({"poses": T0}, factors, method=method)
+            for method, solver in itertools.product(args.methods, args.solvers):
+                memory = solve_memory({"poses": T0}, factors, method=method, linear_solver=solver)
                 total = sum(v for k, v in memory.items() if k != "jacobian_bytes")
                 print(
-                    f"{name} {method}: Jacobian {memory['jacobian_bytes'] / 1e6:.1f} MB, XLA "
-                    f"arguments + outputs + temporaries {total / 1e6:.1f} MB ({memory})"
+                    f"{name} {method} {solver}: Jacobian {memory['jacobian_bytes'] / 1e6:.1f} MB, "
+                    f"XLA arguments + outputs + temporaries {total / 1e6:.1f} MB ({memory})"
                 )
         return
     rows = []

@@ -1,14 +1,15 @@
 """Absolute pose from correspondences with outliers: LO-RANSAC over P3P hypotheses.
 
-Each step draws a batch of minimal samples (three distinct usable points) from a `jax.random`
+Each step draws batches of minimal samples (three distinct usable points) from a `jax.random`
 key, solves each by `p3p` (up to four poses), previews every pose on a few random points
 (its sample's own left out) and scores the best previews on all points with the MSAC cost
 `sum_i min(e_i^2, threshold^2)` (Torr and Zisserman 2000; a point behind the camera costs
-`threshold^2`). The search stops once the best pose's inlier ratio `w` makes a sample of
-three inliers likely enough: after `log(1 - confidence) / log(1 - w^3)` samples (Fischler and
-Bolles 1981), or at `max_rounds`. The best pose is then refined by `refine` on its inliers and
-its inliers recomputed, `local_rounds` times (the local optimisation of Chum, Matas and Kittler
-2003, run once on the winner).
+`threshold^2`). A problem's search stops once its best pose's inlier ratio `w` makes a sample
+of three inliers likely enough: after `log(1 - confidence) / log(1 - w^3)` samples (Fischler
+and Bolles 1981), or at `max_rounds`. A step of B problems runs B lanes of samples; the lanes
+of problems that have stopped go to those still searching. The best pose is then refined by
+`refine` on its inliers and its inliers recomputed, `local_rounds` times (the local
+optimisation of Chum, Matas and Kittler 2003, run once on the winner).
 """
 
 from __future__ import annotations
@@ -118,49 +119,100 @@ def _required_rounds(inliers: jax.Array, n: jax.Array, confidence: float) -> jax
     return jnp.where(miss > 0, jnp.where(miss < 1, rounds, jnp.inf), 0.0)
 
 
-def _search(options: _Options, K, P, uv, usable, dist, key):
-    """One problem's sampling loop: the best pose by MSAC cost and the samples drawn."""
-    n = jnp.sum(usable, dtype=jnp.int32)
-    order = jnp.argsort(~usable, stable=True)  # the usable points first
+def _step(options: _Options, K, P, uv, usable, dist, n, order, rays, key):
+    """One lane of a step: `samples_per_step` samples of one problem, solved and scored; the
+    best pose by MSAC cost, its cost (inf if none is valid) and its inliers' number."""
     model = options.distortion_model
-    rays = _bearings(K, uv, dist, model)
-    eye = jnp.eye(4, dtype=P.dtype)
+    sub, probe = jax.random.split(key)
+    triples = order[_distinct_triples(sub, n, options.samples_per_step)]
+    # Written out once: XLA would otherwise fuse the solver into each pose's scoring and
+    # repeat it there.
+    T, valid = materialize(_p3p(P[triples], rays[triples]))
+    T, valid = T.reshape(-1, 4, 4), valid.reshape(-1)
+    # A preview on a random subset of the points, then the most promising poses on all.
+    subset = order[jax.random.randint(probe, (_PREVIEW,), 0, jnp.maximum(n, 1))]
+    # A sample's own points fit its poses by construction: they do not count in its preview
+    # (else most poses of wrong samples would tie with the right ones).
+    own = jnp.any(subset[None, :, None] == triples[:, None, :], axis=-1)  # (S, _PREVIEW)
+    own = jnp.repeat(own, 4, axis=0)  # the four poses of each sample
+    preview = jnp.where(own, jnp.inf, _errors(K, T, P[subset], uv[subset], dist, model))
+    preview = _msac(preview, jnp.ones(_PREVIEW, bool), options.threshold)
+    _, top = jax.lax.top_k(-jnp.where(valid, preview, jnp.inf), _FINALISTS)
+    T, valid = T[top], valid[top]
+    e2 = _errors(K, T, P, uv, dist, model)
+    cost = jnp.where(valid, _msac(e2, usable, options.threshold), jnp.inf)
+    k = jnp.argmin(cost)
+    count = jnp.sum(usable & (e2[k] < options.threshold**2), dtype=jnp.int32)
+    return cost[k], T[k], count
 
-    def cond(state):
+
+def _lanes(searching: jax.Array, rounds: jax.Array, options: _Options):
+    """`(problem, idle)` (B,) of each of the step's B lanes: the problems still searching
+    share the lanes evenly (the first ones one more where B does not divide), each at most
+    as many as its remaining `max_rounds` allow; lanes left over are idle."""
+    B = searching.shape[0]
+    active = jnp.sum(searching, dtype=jnp.int32)
+    rank = jnp.cumsum(searching, dtype=jnp.int32) - 1
+    share = B // jnp.maximum(active, 1) + (rank < B % jnp.maximum(active, 1)).astype(jnp.int32)
+    left = -(-(options.max_rounds - rounds) // options.samples_per_step)
+    count = jnp.where(searching, jnp.minimum(share, left), 0)
+    ends = jnp.cumsum(count)
+    lane = jnp.arange(B, dtype=ends.dtype)
+    problem = jnp.minimum(jnp.searchsorted(ends, lane, side="right"), B - 1)
+    return problem, lane >= ends[-1]
+
+
+def _search(options: _Options, K, P, uv, usable, dist, key):
+    """The sampling loop of B problems: per problem the best pose by MSAC cost, whether one
+    was found, and the samples drawn.
+
+    Each step runs B lanes of `samples_per_step` samples (`_step`). A problem searches until
+    its samples reach `_required_rounds` of its best pose's inliers or `max_rounds`; the
+    lanes of problems that have stopped go to those still searching (`_lanes`), so a batch
+    takes about as many steps as its problems' samples need in all, not as many as its
+    slowest problem needs alone."""
+    B = P.shape[0]
+    n = jnp.sum(usable, axis=-1, dtype=jnp.int32)
+    order = jnp.argsort(~usable, axis=-1, stable=True)  # the usable points first
+    rays = jax.vmap(functools.partial(_bearings, model=options.distortion_model))(K, uv, dist)
+
+    def searching(state):
         _, rounds, _, _, required = state
         return (rounds < options.max_rounds) & (rounds.astype(jnp.float32) < required) & (n >= 4)
 
     def body(state):
         key, rounds, best_cost, best_T, required = state
-        key, sub, probe = jax.random.split(key, 3)
-        triples = order[_distinct_triples(sub, n, options.samples_per_step)]
-        # Written out once: XLA would otherwise fuse the solver into each pose's scoring and
-        # repeat it there.
-        T, valid = materialize(_p3p(P[triples], rays[triples]))
-        T, valid = T.reshape(-1, 4, 4), valid.reshape(-1)
-        # A preview on a random subset of the points, then the most promising poses on all.
-        subset = order[jax.random.randint(probe, (_PREVIEW,), 0, jnp.maximum(n, 1))]
-        # A sample's own points fit its poses by construction: they do not count in its preview
-        # (else most poses of wrong samples would tie with the right ones).
-        own = jnp.any(subset[None, :, None] == triples[:, None, :], axis=-1)  # (S, _PREVIEW)
-        own = jnp.repeat(own, 4, axis=0)  # the four poses of each sample
-        preview = jnp.where(own, jnp.inf, _errors(K, T, P[subset], uv[subset], dist, model))
-        preview = _msac(preview, jnp.ones(_PREVIEW, bool), options.threshold)
-        _, top = jax.lax.top_k(-jnp.where(valid, preview, jnp.inf), _FINALISTS)
-        T, valid = T[top], valid[top]
-        e2 = _errors(K, T, P, uv, dist, model)
-        cost = jnp.where(valid, _msac(e2, usable, options.threshold), jnp.inf)
-        k = jnp.argmin(cost)
-        better = cost[k] < best_cost
-        best_cost = cast(jax.Array, jnp.where(better, cost[k], best_cost))
-        best_T = cast(jax.Array, jnp.where(better, T[k], best_T))
-        count = jnp.sum(usable & (e2[k] < options.threshold**2), dtype=jnp.int32)
-        required = jnp.where(better, _required_rounds(count, n, options.confidence), required)
-        return key, rounds + options.samples_per_step, best_cost, best_T, required
+        key, sub = jax.random.split(key)
+        problem, idle = _lanes(searching(state), rounds, options)
 
-    inf = jnp.asarray(jnp.inf, P.dtype)
-    state = (key, jnp.int32(0), inf, eye, jnp.asarray(jnp.inf, jnp.float32))
-    _, rounds, best_cost, best_T, _ = jax.lax.while_loop(cond, body, state)
+        def one_lane(p, key):
+            d = None if dist is None else dist[p]
+            return _step(options, K[p], P[p], uv[p], usable[p], d, n[p], order[p], rays[p], key)
+
+        cost, T, count = jax.vmap(one_lane)(problem, jax.random.split(sub, B))
+        # Per problem, the best of its lanes (the first on ties).
+        cost = jnp.where(idle, jnp.inf, cost)
+        lowest = jnp.full(B, jnp.inf, cost.dtype).at[problem].min(cost)
+        lane = jnp.arange(B)
+        winner = (
+            jnp.full(B, B, lane.dtype)
+            .at[problem]
+            .min(jnp.where(~idle & (cost == lowest[problem]), lane, B))
+        )
+        winner = jnp.minimum(winner, B - 1)
+        better = lowest < best_cost
+        best_cost = cast(jax.Array, jnp.where(better, lowest, best_cost))
+        best_T = cast(jax.Array, jnp.where(better[:, None, None], T[winner], best_T))
+        found = _required_rounds(count[winner], n, options.confidence)
+        required = jnp.where(better, found, required)
+        drawn = jnp.zeros(B, jnp.int32).at[problem].add(jnp.where(idle, 0, 1))
+        return key, rounds + options.samples_per_step * drawn, best_cost, best_T, required
+
+    inf = jnp.full(B, jnp.inf, P.dtype)
+    eye = jnp.broadcast_to(jnp.eye(4, dtype=P.dtype), (B, 4, 4))
+    state = (key, jnp.zeros(B, jnp.int32), inf, eye, jnp.full(B, jnp.inf, jnp.float32))
+    state = jax.lax.while_loop(lambda s: jnp.any(searching(s)), body, state)
+    _, rounds, best_cost, best_T, _ = state
     return best_T, jnp.isfinite(best_cost), rounds
 
 
@@ -188,16 +240,7 @@ def _ransac_flat(options: _Options, K, P, uv, mask, dist, key) -> RansacResult:
         invalid = invalid | ~jnp.all(jnp.isfinite(dist), axis=-1)
     ones = jnp.ones(P.shape[0], P.dtype)
     degenerate = _collinear(_problem(K, P, uv, usable, dist, ones))
-    keys = jax.random.split(key, P.shape[0])
-    search = functools.partial(_search, options)
-    if dist is None:
-
-        def search_undistorted(K, P, uv, usable, key):
-            return search(K, P, uv, usable, None, key)
-
-        T, found, rounds = jax.vmap(search_undistorted)(K, P, uv, usable, keys)
-    else:
-        T, found, rounds = jax.vmap(search)(K, P, uv, usable, dist, keys)
+    T, found, rounds = _search(options, K, P, uv, usable, dist, key)
     inliers = _inliers(options, K, T, P, uv, usable, dist)
     refined_ok = jnp.ones_like(found)
     refined_status = jnp.zeros(P.shape[0], jnp.int32)
@@ -240,11 +283,14 @@ def ransac(
     """A camera pose from 3D-2D correspondences with outliers (LO-RANSAC over `p3p`).
 
     The counterpart of OpenCV's `solvePnPRansac` and COLMAP's `estimate_absolute_pose`,
-    batched: every leading axis is a separate problem, each with its own stream of samples
-    from `key` (the same key gives the same result). Samples are drawn `samples_per_step` at
-    a time and their up to four poses each scored in one vectorised pass; the best pose by the
-    MSAC cost is refined by `refine` on its inliers (module docstring). Gradients flow through
-    that final refinement with the inlier set held.
+    batched: every leading axis is a separate problem (the same key and batch give the same
+    result). Each step runs one lane of `samples_per_step` samples per problem, their up to
+    four poses each scored in one vectorised pass; once a problem's search has stopped, its
+    lanes serve the problems still searching, so a batch takes about as many steps as its
+    problems need samples in all, not as many as its slowest problem needs alone (which
+    samples a problem draws thus depends on the rest of its batch). The best pose by the
+    MSAC cost is refined by `refine` on its inliers (module docstring). Gradients flow
+    through that final refinement with the inlier set held.
 
     Args:
       K: (..., 3, 3) intrinsics, pixels.
@@ -257,8 +303,8 @@ def ransac(
       threshold: the inlier threshold on the reprojection error, pixels.
       confidence: the probability of having drawn one all-inlier sample when the search
         stops early.
-      max_rounds: the most samples per problem (rounded up to whole steps).
-      samples_per_step: samples drawn and scored together.
+      max_rounds: the most samples per problem (rounded up to whole lanes).
+      samples_per_step: samples drawn and scored together in one lane.
       min_inliers: the fewest inliers of a usable pose (fewer: TOO_FEW_INLIERS).
       local_rounds: refinements on the inliers after the search.
       distortion_model: the lens model, a name in `camera.DISTORTION_MODELS`.

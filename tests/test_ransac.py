@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 import jaxframes as jf
+from jaxframes import _ransac
 from jaxframes.pose import Status
 
 N = 200
@@ -74,9 +75,10 @@ def test_solvable_problems_find_the_pose_and_the_inliers(batch):
     assert recall > 0.97 and precision > 0.97, (recall, precision)
     np.testing.assert_array_equal(np.asarray(result.num_inliers)[solvable], inliers.sum(-1))
     assert not inliers[3, :20].any()  # masked rows are never inliers
-    # The adaptive stop: one step (64 samples) without outliers, more at 80 %.
+    # The adaptive stop: one step without outliers (two lanes of 64 samples: seven problems
+    # search at first, in eight lanes), more at 80 %.
     rounds = np.asarray(result.rounds)
-    assert rounds[0] == 64 and rounds[2] > rounds[1] >= 64
+    assert rounds[0] == 128 and rounds[2] > rounds[1] >= 64
 
 
 def test_failures_report_a_status_and_no_pose(batch):
@@ -129,6 +131,31 @@ def test_same_key_same_result_and_batch_axes(batch):
     other = jf.pose.ransac(K, X, uv, key=jax.random.key(1), mask=mask)
     assert np.asarray(other.ok)[:4].all()
     assert _rotation_error_deg(other.T_cam_world, T)[:4].max() < 0.5
+
+
+def test_stopped_problems_hand_their_lanes_to_those_still_searching():
+    """Seven problems without outliers stop after their first lane; the eighth (all outliers,
+    so it searches to `max_rounds`) then runs all eight lanes a step: 1000 samples in 64-sample
+    lanes are 16 lanes (1024 samples) in three steps (1, 8 and 7 lanes), not sixteen."""
+    rng = np.random.default_rng(11)
+    scenes = [_scene(rng, 0.0) for _ in range(7)] + [_scene(rng, 1.0)]
+    T, X, uv, _ = (np.stack(a) for a in zip(*scenes, strict=True))
+    result = jf.pose.ransac(K, X, uv, key=jax.random.key(2), max_rounds=1000)
+    rounds, status = np.asarray(result.rounds), np.asarray(result.status)
+    np.testing.assert_array_equal(rounds, [64] * 7 + [1024])
+    assert np.asarray(result.ok)[:7].all() and status[7] == Status.TOO_FEW_INLIERS
+    assert (_rotation_error_deg(result.T_cam_world, T)[:7] < 0.5).all()
+    # The allocation itself: the eighth problem's lanes at its second and third steps, and
+    # three searching problems sharing eight lanes.
+    options = _ransac._Options(4.0, 0.9999, 1000, 64, 6, 2)
+    searching = jnp.arange(8) == 7
+    for before, lanes in ((64, 8), (576, 7)):
+        problem, idle = _ransac._lanes(searching, jnp.full(8, before), options)
+        np.testing.assert_array_equal(problem[:lanes], 7)
+        np.testing.assert_array_equal(idle, np.arange(8) >= lanes)
+    problem, idle = _ransac._lanes(jnp.arange(8) < 3, jnp.zeros(8, jnp.int32), options)
+    np.testing.assert_array_equal(problem, [0, 0, 0, 1, 1, 1, 2, 2])
+    assert not np.asarray(idle).any()
 
 
 def test_bad_arguments():
