@@ -3,6 +3,7 @@
 
     python benchmarks/bench_ransac.py                      # 100 problems per outlier ratio
     python benchmarks/bench_ransac.py --problems 1000 --ratios 0.5 0.9
+    python benchmarks/bench_ransac.py --ratios --mixed   # one batch of mixed ratios
 
 Problems: 200 points at depths 4-8 over a 640x480 image (f = 600 px), 1 px noise, the outliers
 uniform over the image; the inlier threshold 4 px for all three; success = rotation error
@@ -46,6 +47,16 @@ def problems(count: int, outliers: float, seed: int = 0):
     T = np.zeros((count, 4, 4))
     T[:, :3, :3], T[:, :3, 3], T[:, 3, 3] = R, t, 1.0
     return T, X, pixels, np.arange(N) >= bad
+
+
+def mixed_problems(count: int):
+    """`problems` of two kinds in one batch: nine in ten at 30 % outliers, the rest at 90 %
+    (the hard ones last)."""
+    hard = count // 10
+    parts = [problems(count - hard, 0.3, seed=1), problems(hard, 0.9, seed=2)]
+    T, X, uv, _ = (np.concatenate(a) for a in zip(*parts, strict=True))
+    truth = np.concatenate([np.broadcast_to(p[3], p[2].shape[:2]) for p in parts])
+    return T, X, uv, truth
 
 
 def _errors(T_est, T):
@@ -178,18 +189,25 @@ def _ms(value) -> str:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--problems", type=int, default=100)
-    parser.add_argument("--ratios", type=float, nargs="+", default=[0.0, 0.5, 0.8, 0.9])
+    parser.add_argument("--ratios", type=float, nargs="*", default=[0.0, 0.5, 0.8, 0.9])
     parser.add_argument("--repeats", type=int, default=2)
+    parser.add_argument(
+        "--mixed", action="store_true", help="also one batch of 30 %% and 90 %% outlier problems"
+    )
     args = parser.parse_args()
     print(f"{args.problems} problems per ratio, {jax.devices()[0].device_kind}")
     columns = "outliers | solver | success | rot err deg (median) | trans err (median) | recall"
     print(f"| {columns} | precision | ms/problem | ms one problem (median) | compile s |")
     print("| ---: | --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |")
-    for ratio in args.ratios:
-        T, X, uv, truth = problems(args.problems, ratio)
+    sets = [(f"{r:.0%}", lambda r=r: problems(args.problems, r)) for r in args.ratios]
+    if args.mixed:
+        sets.append(("90 % at 30 %, 10 % at 90 %", lambda: mixed_problems(args.problems)))
+    for label, make in sets:
+        T, X, uv, truth = make()
         rows = [run_jaxframes(np.float32, T, X, uv, truth, args.repeats)]
         rows.append(run_jaxframes(np.float64, T, X, uv, truth, args.repeats))
-        rows.append(run_jaxframes_single(np.float32, T, X, uv, truth))
+        if truth.ndim == 1:  # one ratio (the mixed batch is about batches)
+            rows.append(run_jaxframes_single(np.float32, T, X, uv, truth))
         rows.append(run_opencv(T, X, uv, truth))
         rows.append(run_colmap(T, X, uv, truth))
         for r in rows:
@@ -197,7 +215,7 @@ def main() -> None:
             cached = r["compile_s"] is None or r["compile_s"] < 2.0
             compile_s = "-" if cached else f"{r['compile_s']:.1f}"
             print(
-                f"| {ratio:.0%} | {r['who']} | {r['success']:.0%} | {r['rot_deg']:.4f} | "
+                f"| {label} | {r['who']} | {r['success']:.0%} | {r['rot_deg']:.4f} | "
                 f"{r['trans']:.5f} | {r['recall']:.3f} | {r['precision']:.3f} | "
                 f"{_ms(r['ms'])} | {_ms(r['latency_ms'])} | {compile_s} |",
                 flush=True,
