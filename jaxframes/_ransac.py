@@ -24,6 +24,7 @@ import jax.numpy as jnp
 from jax.typing import ArrayLike
 
 from ._camera import _normalized_from_pixels, _project, _undistort
+from ._numerics import eps
 from ._p3p import _p3p
 from ._pnp import _correspondences, _flatten
 from ._pose import Status, _collinear, _ok, _problem, refine
@@ -86,19 +87,31 @@ def _bearings(K: jax.Array, uv: jax.Array, dist: jax.Array | None, model: str) -
 def _errors(K, T, P, uv, dist, model: str) -> jax.Array:
     """(H, N) squared reprojection errors of (H, 4, 4) poses on one problem's (N,) points,
     infinite behind the camera."""
-    p = jnp.einsum("hij,nj->hni", T[:, :3, :3], P) + T[:, None, :3, 3]
-    pixels = _project(K, p, None if dist is None else dist[None, None, :], model)
-    e2 = jnp.sum((pixels - uv[None]) ** 2, axis=-1)
-    return jnp.where(jnp.isnan(e2), jnp.inf, e2)
+    if dist is not None:
+        p = jnp.einsum("hij,nj->hni", T[:, :3, :3], P) + T[:, None, :3, 3]
+        e2 = jnp.sum((_project(K, p, dist[None, None, :], model) - uv[None]) ** 2, axis=-1)
+        return jnp.where(jnp.isnan(e2), jnp.inf, e2)
+    # Without distortion, as one element-wise formula: `_project`'s pinhole and its test of
+    # `z > sqrt(eps) |p|` squared (benchmarks/NOTES.md, "ransac").
+    x, y, z = (
+        sum(T[:, i, j, None] * P[None, :, j] for j in range(3)) + T[:, i, 3, None] for i in range(3)
+    )
+    front = (z > 0) & (z * z > eps(P.dtype) * (x * x + y * y + z * z))
+    inverse = 1 / cast(jax.Array, jnp.where(front, z, 1.0))
+    xn, yn = x * inverse, y * inverse
+    du = K[0, 0] * xn + K[0, 1] * yn + K[0, 2] - uv[None, :, 0]
+    dv = K[1, 1] * yn + K[1, 2] - uv[None, :, 1]
+    e2 = du * du + dv * dv
+    return cast(jax.Array, jnp.where(front & ~jnp.isnan(e2), e2, jnp.inf))
 
 
 def _msac(e2: jax.Array, usable: jax.Array, threshold: float) -> jax.Array:
     return jnp.sum(jnp.where(usable, jnp.minimum(e2, threshold * threshold), 0.0), axis=-1)
 
 
-def _distinct_triples(key: jax.Array, n: jax.Array, count: int) -> jax.Array:
-    """(count, 3) uniformly drawn triples of distinct integers in [0, n), n >= 3."""
-    u = jax.random.uniform(key, (count, 3))
+def _distinct_triples(u: jax.Array, n: jax.Array) -> jax.Array:
+    """(count, 3) triples of distinct integers in [0, n), n >= 3, uniformly distributed for
+    (count, 3) uniform `u` in [0, 1)."""
     nf = n.astype(u.dtype)
     i0 = jnp.minimum((u[:, 0] * nf).astype(jnp.int32), n - 1)
     i1 = jnp.minimum((u[:, 1] * (nf - 1)).astype(jnp.int32), n - 2)
@@ -123,14 +136,17 @@ def _step(options: _Options, K, P, uv, usable, dist, n, order, rays, key):
     """One lane of a step: `samples_per_step` samples of one problem, solved and scored; the
     best pose by MSAC cost, its cost (inf if none is valid) and its inliers' number."""
     model = options.distortion_model
-    sub, probe = jax.random.split(key)
-    triples = order[_distinct_triples(sub, n, options.samples_per_step)]
+    # One draw of uniforms for the lane: its samples' points, then its preview's points.
+    count = options.samples_per_step
+    u = jax.random.uniform(key, (3 * count + _PREVIEW,))
+    triples = order[_distinct_triples(u[: 3 * count].reshape(count, 3), n)]
     # Written out once: XLA would otherwise fuse the solver into each pose's scoring and
     # repeat it there.
     T, valid = materialize(_p3p(P[triples], rays[triples]))
     T, valid = T.reshape(-1, 4, 4), valid.reshape(-1)
     # A preview on a random subset of the points, then the most promising poses on all.
-    subset = order[jax.random.randint(probe, (_PREVIEW,), 0, jnp.maximum(n, 1))]
+    picks = (u[3 * count :] * n.astype(u.dtype)).astype(jnp.int32)
+    subset = order[jnp.clip(picks, 0, jnp.maximum(n - 1, 0))]
     # A sample's own points fit its poses by construction: they do not count in its preview
     # (else most poses of wrong samples would tie with the right ones).
     own = jnp.any(subset[None, :, None] == triples[:, None, :], axis=-1)  # (S, _PREVIEW)

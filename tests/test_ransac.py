@@ -158,6 +158,37 @@ def test_stopped_problems_hand_their_lanes_to_those_still_searching():
     assert not np.asarray(idle).any()
 
 
+@pytest.mark.parametrize("dtype", [np.float32, np.float64])
+def test_scores_without_distortion_equal_the_projection(dtype):
+    """The scoring's element-wise pinhole (no distortion) against `camera.project`: the same
+    squared errors, infinite for points behind the camera (or on its plane) and NaN pixels."""
+    rng = np.random.default_rng(4)
+    T = np.asarray(jf.se3.exp(jnp.asarray(rng.normal(size=(6, 6)) * 0.5)))
+    P = rng.normal(size=(50, 3)) * 2 + np.array([0.0, 0.0, 3.0])
+    P[0] = np.linalg.solve(T[0, :3, :3], -T[0, :3, 3])  # the first pose's camera centre
+    uv = rng.uniform([0, 0], [640, 480], size=(50, 2))
+    uv[1] = np.nan
+    K_skew = K.copy()
+    K_skew[0, 1] = 0.7
+    ours = np.asarray(
+        _ransac._errors(*(jnp.asarray(a, dtype) for a in (K_skew, T, P, uv)), None, "opencv")
+    )
+    p = np.einsum("hij,nj->hni", T[:, :3, :3], P) + T[:, None, :3, 3]
+    pixels = np.asarray(jf.camera.project(jnp.asarray(K_skew, dtype), jnp.asarray(p, dtype)))
+    e2 = ((pixels - uv) ** 2).sum(-1)
+    expected = np.where(np.isnan(e2), np.inf, e2)
+    assert (
+        np.isinf(expected[:, 1]).all()
+        and np.isinf(expected[0, 0])
+        and (expected[:, 2:] < np.inf).any()
+    )
+    np.testing.assert_array_equal(np.isinf(ours), np.isinf(expected))
+    finite = np.isfinite(expected)
+    np.testing.assert_allclose(
+        ours[finite], expected[finite], rtol=1e-4 if dtype == np.float32 else 1e-10
+    )
+
+
 def test_bad_arguments():
     rng = np.random.default_rng(1)
     _, X, uv, _ = _scene(rng, 0.0)
