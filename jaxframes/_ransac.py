@@ -137,15 +137,15 @@ def _step(options: _Options, K, P, uv, usable, dist, n, order, rays, key):
     best pose by MSAC cost, its cost (inf if none is valid) and its inliers' number."""
     model = options.distortion_model
     # One draw of uniforms for the lane: its samples' points, then its preview's points.
-    count = options.samples_per_step
-    u = jax.random.uniform(key, (3 * count + _PREVIEW,))
-    triples = order[_distinct_triples(u[: 3 * count].reshape(count, 3), n)]
+    samples = options.samples_per_step
+    u = jax.random.uniform(key, (3 * samples + _PREVIEW,))
+    triples = order[_distinct_triples(u[: 3 * samples].reshape(samples, 3), n)]
     # Written out once: XLA would otherwise fuse the solver into each pose's scoring and
     # repeat it there.
     T, valid = materialize(_p3p(P[triples], rays[triples]))
     T, valid = T.reshape(-1, 4, 4), valid.reshape(-1)
     # A preview on a random subset of the points, then the most promising poses on all.
-    picks = (u[3 * count :] * n.astype(u.dtype)).astype(jnp.int32)
+    picks = (u[3 * samples :] * n.astype(u.dtype)).astype(jnp.int32)
     subset = order[jnp.clip(picks, 0, jnp.maximum(n - 1, 0))]
     # A sample's own points fit its poses by construction: they do not count in its preview
     # (else most poses of wrong samples would tie with the right ones).
