@@ -256,7 +256,10 @@ def _ransac_flat(options: _Options, K, P, uv, mask, dist, key) -> RansacResult:
         invalid = invalid | ~jnp.all(jnp.isfinite(dist), axis=-1)
     ones = jnp.ones(P.shape[0], P.dtype)
     degenerate = _collinear(_problem(K, P, uv, usable, dist, ones))
-    T, found, rounds = _search(options, K, P, uv, usable, dist, key)
+    # The search selects a pose and its inliers; derivatives flow through the refinement that
+    # follows, with that selection held (a while loop has no reverse-mode derivative).
+    held = jax.lax.stop_gradient((K, P, uv, dist))
+    T, found, rounds = _search(options, *held[:3], usable, held[3], key)
     inliers = _inliers(options, K, T, P, uv, usable, dist)
     refined_ok = jnp.ones_like(found)
     refined_status = jnp.zeros(P.shape[0], jnp.int32)

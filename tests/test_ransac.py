@@ -189,6 +189,44 @@ def test_scores_without_distortion_equal_the_projection(dtype):
     )
 
 
+def test_gradients_through_the_final_refinement_match_central_differences():
+    """`jax.grad` of a loss of the pose with respect to the pixels and the points: the search's
+    choice and the inlier set held, the derivative of the refined optimum, against central
+    differences of whole ransac calls (small steps leave the choice as it is); outliers get
+    none."""
+    rng = np.random.default_rng(3)
+    _, X, uv, truth = _scene(rng, 0.3)
+    key = jax.random.key(0)
+    W = jnp.asarray(rng.normal(size=(3, 4)))
+
+    def loss(uv, X):
+        return jnp.sum(jf.pose.ransac(K, X, uv, key=key).T_cam_world[:3] * W)
+
+    g_uv, g_X = jax.grad(loss, argnums=(0, 1))(jnp.asarray(uv), jnp.asarray(X))
+    g_uv, g_X = np.asarray(g_uv), np.asarray(g_X)
+    assert np.isfinite(g_uv).all() and np.isfinite(g_X).all()
+    assert not g_uv[~truth].any() and not g_X[~truth].any()
+    h = 1e-5
+    for which, grad, base in ((0, g_uv, uv), (1, g_X, X)):
+        for row in rng.choice(np.flatnonzero(truth), 3, replace=False):
+            for col in range(base.shape[1]):
+                step = np.zeros_like(base)
+                step[row, col] = h
+                args = [uv, X]
+                args[which] = base + step
+                up = float(loss(*map(jnp.asarray, args)))
+                args[which] = base - step
+                down = float(loss(*map(jnp.asarray, args)))
+                central = (up - down) / (2 * h)
+                assert abs(grad[row, col] - central) <= 1e-5 * abs(central) + 1e-9, (
+                    which,
+                    row,
+                    col,
+                    grad[row, col],
+                    central,
+                )
+
+
 def test_bad_arguments():
     rng = np.random.default_rng(1)
     _, X, uv, _ = _scene(rng, 0.0)
