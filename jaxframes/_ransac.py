@@ -87,15 +87,16 @@ def _bearings(K: jax.Array, uv: jax.Array, dist: jax.Array | None, model: str) -
 def _errors(K, T, P, uv, dist, model: str) -> jax.Array:
     """(H, N) squared reprojection errors of (H, 4, 4) poses on one problem's (N,) points,
     infinite behind the camera."""
-    if dist is not None:
-        p = jnp.einsum("hij,nj->hni", T[:, :3, :3], P) + T[:, None, :3, 3]
-        e2 = jnp.sum((_project(K, p, dist[None, None, :], model) - uv[None]) ** 2, axis=-1)
-        return jnp.where(jnp.isnan(e2), jnp.inf, e2)
-    # Without distortion, as one element-wise formula: `_project`'s pinhole and its test of
-    # `z > sqrt(eps) |p|` squared (benchmarks/NOTES.md, "ransac").
+    # The camera-frame points as element-wise sums, not a batched product.
     x, y, z = (
         sum(T[:, i, j, None] * P[None, :, j] for j in range(3)) + T[:, i, 3, None] for i in range(3)
     )
+    if dist is not None:
+        pixels = _project(K, jnp.stack([x, y, z], axis=-1), dist[None, None, :], model)
+        e2 = jnp.sum((pixels - uv[None]) ** 2, axis=-1)
+        return jnp.where(jnp.isnan(e2), jnp.inf, e2)
+    # Without distortion, as one element-wise formula: `_project`'s pinhole and its test of
+    # `z > sqrt(eps) |p|` squared (benchmarks/NOTES.md, "ransac").
     front = (z > 0) & (z * z > eps(P.dtype) * (x * x + y * y + z * z))
     inverse = 1 / cast(jax.Array, jnp.where(front, z, 1.0))
     xn, yn = x * inverse, y * inverse
@@ -163,19 +164,20 @@ def _step(options: _Options, K, P, uv, usable, dist, n, order, rays, key):
 
 
 def _lanes(searching: jax.Array, rounds: jax.Array, options: _Options):
-    """`(problem, idle)` (B,) of each of the step's B lanes: the problems still searching
-    share the lanes evenly (the first ones one more where B does not divide), each at most
-    as many as its remaining `max_rounds` allow; lanes left over are idle."""
+    """`(problem, idle, count)`: (B,) the problem of each of the step's B lanes and whether it
+    is idle, and (B,) each problem's number of lanes. The problems still searching share the
+    lanes evenly (the first ones one more where B does not divide), each at most as many as
+    its remaining `max_rounds` allow; lanes left over are idle."""
     B = searching.shape[0]
-    active = jnp.sum(searching, dtype=jnp.int32)
+    active = jnp.maximum(jnp.sum(searching, dtype=jnp.int32), 1)
     rank = jnp.cumsum(searching, dtype=jnp.int32) - 1
-    share = B // jnp.maximum(active, 1) + (rank < B % jnp.maximum(active, 1)).astype(jnp.int32)
+    share = B // active + (rank < B % active).astype(jnp.int32)
     left = -(-(options.max_rounds - rounds) // options.samples_per_step)
     count = jnp.where(searching, jnp.minimum(share, left), 0)
     ends = jnp.cumsum(count)
     lane = jnp.arange(B, dtype=ends.dtype)
     problem = jnp.minimum(jnp.searchsorted(ends, lane, side="right"), B - 1)
-    return problem, lane >= ends[-1]
+    return problem, lane >= ends[-1], count
 
 
 def _search(options: _Options, K, P, uv, usable, dist, key):
@@ -199,7 +201,7 @@ def _search(options: _Options, K, P, uv, usable, dist, key):
     def body(state):
         key, rounds, best_cost, best_T, required = state
         key, sub = jax.random.split(key)
-        problem, idle = _lanes(searching(state), rounds, options)
+        problem, idle, lanes = _lanes(searching(state), rounds, options)
 
         def one_lane(p, key):
             d = None if dist is None else dist[p]
@@ -221,8 +223,7 @@ def _search(options: _Options, K, P, uv, usable, dist, key):
         best_T = cast(jax.Array, jnp.where(better[:, None, None], T[winner], best_T))
         found = _required_rounds(count[winner], n, options.confidence)
         required = jnp.where(better, found, required)
-        drawn = jnp.zeros(B, jnp.int32).at[problem].add(jnp.where(idle, 0, 1))
-        return key, rounds + options.samples_per_step * drawn, best_cost, best_T, required
+        return key, rounds + options.samples_per_step * lanes, best_cost, best_T, required
 
     inf = jnp.full(B, jnp.inf, P.dtype)
     eye = jnp.broadcast_to(jnp.eye(4, dtype=P.dtype), (B, 4, 4))
@@ -258,8 +259,8 @@ def _ransac_flat(options: _Options, K, P, uv, mask, dist, key) -> RansacResult:
     degenerate = _collinear(_problem(K, P, uv, usable, dist, ones))
     # The search selects a pose and its inliers; derivatives flow through the refinement that
     # follows, with that selection held (a while loop has no reverse-mode derivative).
-    held = jax.lax.stop_gradient((K, P, uv, dist))
-    T, found, rounds = _search(options, *held[:3], usable, held[3], key)
+    K_held, P_held, uv_held, dist_held = jax.lax.stop_gradient((K, P, uv, dist))
+    T, found, rounds = _search(options, K_held, P_held, uv_held, usable, dist_held, key)
     inliers = _inliers(options, K, T, P, uv, usable, dist)
     refined_ok = jnp.ones_like(found)
     refined_status = jnp.zeros(P.shape[0], jnp.int32)

@@ -150,10 +150,10 @@ def test_stopped_problems_hand_their_lanes_to_those_still_searching():
     options = _ransac._Options(4.0, 0.9999, 1000, 64, 6, 2)
     searching = jnp.arange(8) == 7
     for before, lanes in ((64, 8), (576, 7)):
-        problem, idle = _ransac._lanes(searching, jnp.full(8, before), options)
+        problem, idle, _ = _ransac._lanes(searching, jnp.full(8, before), options)
         np.testing.assert_array_equal(problem[:lanes], 7)
         np.testing.assert_array_equal(idle, np.arange(8) >= lanes)
-    problem, idle = _ransac._lanes(jnp.arange(8) < 3, jnp.zeros(8, jnp.int32), options)
+    problem, idle, _ = _ransac._lanes(jnp.arange(8) < 3, jnp.zeros(8, jnp.int32), options)
     np.testing.assert_array_equal(problem, [0, 0, 0, 1, 1, 1, 2, 2])
     assert not np.asarray(idle).any()
 
