@@ -16,6 +16,13 @@ Unlike the paper, which takes one root of the cubic by Newton's method, all real
 computed (Cardano's and Viete's forms, each polished by Newton steps) and the one whose
 degenerate conic is most clearly a real plane pair is used; the two planes' directions are
 solved in an orthonormal basis of each plane, so no depth is divided by another.
+
+Nearly parallel bearings (distant or nearly collinear points) make `y_i . y_j` close to 1, and
+its rounding dominates: in float32 it leaves `1 - y_i . y_j` few correct digits. So the
+quadrics are written in the versines `v_ij = 1 - y_i . y_j = |y_i - y_j|^2 / 2` (exact to
+rounding), `Q_ij = (l_i - l_j)^2 + 2 v_ij l_i l_j`, and in the unknowns `m = (l_1, l_2 - l_1,
+l_3 - l_1)`, where every entry of their matrices is a versine or a constant; the depths are
+`l = (m_1, m_1 + m_2, m_1 + m_3)` (benchmarks/NOTES.md, "ransac").
 """
 
 from __future__ import annotations
@@ -39,14 +46,23 @@ def _unit(x: jax.Array) -> jax.Array:
     return x / safe_norm(x, keepdims=True)
 
 
-def _quadric(pair: tuple[int, int], c: jax.Array) -> jax.Array:
-    """(..., 3, 3) matrix of `l_i^2 + l_j^2 - 2 c l_i l_j` for the pair `(i, j)`."""
-    i, j = pair
-    zero, one = jnp.zeros_like(c), jnp.ones_like(c)
-    rows = [[zero, zero, zero] for _ in range(3)]
-    rows[i][i] = rows[j][j] = one
-    rows[i][j] = rows[j][i] = -c
+def _symmetric(e00, e11, e22, e01, e02, e12) -> jax.Array:
+    """(..., 3, 3) symmetric matrices from their six entries."""
+    rows = ((e00, e01, e02), (e01, e11, e12), (e02, e12, e22))
     return jnp.stack([jnp.stack(r, axis=-1) for r in rows], axis=-2)
+
+
+def _quadrics(v: jax.Array) -> list[jax.Array]:
+    """The matrices of `Q_12, Q_13, Q_23` in the differences `m = (l_1, l_2 - l_1, l_3 - l_1)`
+    from the versines `v` (..., 3): `Q_ij = (l_i - l_j)^2 + 2 v_ij l_i l_j`, every entry a
+    versine or a constant (module docstring)."""
+    v12, v13, v23 = v[..., 0], v[..., 1], v[..., 2]
+    zero, one = jnp.zeros_like(v12), jnp.ones_like(v12)
+    return [
+        _symmetric(2 * v12, one, zero, v12, zero, zero),
+        _symmetric(2 * v13, zero, one, zero, v13, zero),
+        _symmetric(2 * v23, one, one, v23, v23, v23 - 1),
+    ]
 
 
 def _det_columns(a: jax.Array, b: jax.Array, c: jax.Array) -> jax.Array:
@@ -145,36 +161,32 @@ def _plane_basis(n: jax.Array) -> tuple[jax.Array, jax.Array]:
     return u, cross(n, u)
 
 
-def _form(x: jax.Array, y: jax.Array, c: jax.Array, pair: tuple[int, int]) -> jax.Array:
-    """The symmetric bilinear form of the quadric `Q_ij` on (..., 3) vectors: `x_i y_i +
-    x_j y_j - c (x_i y_j + x_j y_i)`."""
-    i, j = pair
-    xi, xj, yi, yj = x[..., i], x[..., j], y[..., i], y[..., j]
-    return xi * yi + xj * yj - c * (xi * yj + xj * yi)
+def _form(x: jax.Array, M: jax.Array, y: jax.Array) -> jax.Array:
+    """`x^T M y` of (..., 3) vectors and (..., 3, 3) matrices."""
+    return dot(x, matvec(M, y))
 
 
-def _depths_on_planes(normals, c, a) -> tuple[jax.Array, jax.Array]:
+def _depths_on_planes(normals, Q, a) -> tuple[jax.Array, jax.Array]:
     """(..., 4, 3) candidate depths (two per plane) and (..., 4) whether each is real and
-    positive. `c` (..., 3) the bearings' cosines and `a` (..., 3) the squared distances, in the
-    pair order 12, 13, 23."""
+    positive. `normals` (..., 2, 3) and the quadrics `Q` (`_quadrics`) in the differences `m`;
+    `a` (..., 3) the squared distances, in the pair order 12, 13, 23."""
+    # a13 Q23 - a23 Q13 = 0 (like D2) fixes the direction within a plane; the quadrics' sum
+    # (each is >= 0) the scale.
+    G = a[..., 1, None, None] * Q[2] - a[..., 2, None, None] * Q[1]
+    total = Q[0] + Q[1] + Q[2]
     depths, valid = [], []
     for plane in range(2):
         u, v = _plane_basis(normals[..., plane, :])
-        # a13 Q23 - a23 Q13 = 0 (like D2) fixes the direction within the plane:
-        # G00 al^2 + 2 G01 al be + G11 be^2 = 0 for l = al u + be v.
-        G00, G01, G11 = (
-            a[..., 1] * _form(x, y, c[..., 2], _PAIRS[2])
-            - a[..., 2] * _form(x, y, c[..., 1], _PAIRS[1])
-            for x, y in ((u, u), (u, v), (v, v))
-        )
+        # G00 al^2 + 2 G01 al be + G11 be^2 = 0 for m = al u + be v.
+        G00, G01, G11 = (_form(x, G, y) for x, y in ((u, u), (u, v), (v, v)))
         disc = G01 * G01 - G00 * G11
         w = -G01 - jnp.where(G01 < 0, -1.0, 1.0) * jnp.sqrt(jnp.maximum(disc, 0.0))
         # A double root rounds to either side of disc = 0: accept a slightly negative one.
         near = jnp.sqrt(eps(disc.dtype)) * (G01 * G01 + jnp.abs(G00 * G11))
         for al, be in ((w, G00), (G11, w)):
-            lam = al[..., None] * u + be[..., None] * v
-            # The scale from the three quadrics' sum (each is >= 0).
-            q = sum(_form(lam, lam, c[..., k], pair) for k, pair in enumerate(_PAIRS))
+            m = al[..., None] * u + be[..., None] * v
+            q = _form(m, total, m)
+            lam = jnp.stack([m[..., 0], m[..., 0] + m[..., 1], m[..., 0] + m[..., 2]], axis=-1)
             scale = jnp.sqrt(jnp.sum(a, axis=-1) / jnp.where(q > 0, q, 1.0))
             scale = jnp.where(jnp.sum(lam, axis=-1) < 0, -scale, scale)
             lam = lam * scale[..., None]
@@ -183,28 +195,31 @@ def _depths_on_planes(normals, c, a) -> tuple[jax.Array, jax.Array]:
     return jnp.stack(depths, axis=-2), jnp.stack(valid, axis=-1)
 
 
-def _misfit(depths: jax.Array, c: jax.Array, a: jax.Array) -> tuple[jax.Array, jax.Array]:
-    """`Q_ij(l) - a_ij` (..., 3) and its Jacobian (..., 3, 3) in the depths."""
+def _misfit(depths: jax.Array, v: jax.Array, a: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """`Q_ij(l) - a_ij` (..., 3) and its Jacobian (..., 3, 3) in the depths, from the versines
+    `v_ij = 1 - y_i . y_j`: `Q_ij = (l_i - l_j)^2 + 2 v_ij l_i l_j`, without the cancellation of
+    `l_i^2 + l_j^2` against `2 c_ij l_i l_j` for nearly parallel bearings."""
     rows, residuals = [], []
     for k, (i, j) in enumerate(_PAIRS):
-        li, lj, ck = depths[..., i], depths[..., j], c[..., k]
-        residuals.append(li * li + lj * lj - 2 * ck * li * lj - a[..., k])
+        li, lj, vk = depths[..., i], depths[..., j], v[..., k]
+        gap = li - lj
+        residuals.append(gap * gap + 2 * vk * li * lj - a[..., k])
         row = [jnp.zeros_like(li)] * 3
-        row[i], row[j] = 2 * (li - ck * lj), 2 * (lj - ck * li)
+        row[i], row[j] = 2 * (gap + vk * lj), 2 * (vk * li - gap)
         rows.append(jnp.stack(row, axis=-1))
     return jnp.stack(residuals, axis=-1), jnp.stack(rows, axis=-2)
 
 
-def _polish(depths: jax.Array, c: jax.Array, a: jax.Array, steps: int) -> jax.Array:
+def _polish(depths: jax.Array, v: jax.Array, a: jax.Array, steps: int) -> jax.Array:
     """Newton steps on `Q_ij(l) = a_ij` (three equations, three unknowns), each taken only where
     it decreases the misfit (near a double root the Jacobian is nearly singular)."""
     r: jax.Array
     J: jax.Array
-    r, J = _misfit(depths, c, a)
+    r, J = _misfit(depths, v, a)
     for _ in range(steps):
         step = jnp.sum(adjugate3(J) * r[..., None, :], axis=-1) / det3(J)[..., None]
         moved = depths - step
-        r_moved, J_moved = _misfit(moved, c, a)
+        r_moved, J_moved = _misfit(moved, v, a)
         better = (dot(r_moved, r_moved) < dot(r, r))[..., None]
         depths = jnp.where(better, moved, depths)
         r = jnp.where(better, r_moved, r)
@@ -254,19 +269,23 @@ def p3p(points_world: ArrayLike, bearings: ArrayLike) -> tuple[jax.Array, jax.Ar
 def _p3p(X: jax.Array, y: jax.Array) -> tuple[jax.Array, jax.Array]:
     """`p3p` on checked (..., 3, 3) arrays of one dtype and batch shape."""
     y = _unit(y)
-    c = jnp.stack([dot(y[..., i, :], y[..., j, :]) for i, j in _PAIRS], axis=-1)
+    # 1 - y_i . y_j to full relative precision, however parallel the bearings.
+    v = jnp.stack(
+        [dot(y[..., i, :] - y[..., j, :], y[..., i, :] - y[..., j, :]) / 2 for i, j in _PAIRS],
+        axis=-1,
+    )
     d = [X[..., i, :] - X[..., j, :] for i, j in _PAIRS]
-    a = jnp.stack([dot(v, v) for v in d], axis=-1)
-    M = [_quadric(pair, c[..., k]) for k, pair in enumerate(_PAIRS)]
-    D1 = a[..., 2, None, None] * M[0] - a[..., 0, None, None] * M[2]
-    D2 = a[..., 2, None, None] * M[1] - a[..., 1, None, None] * M[2]
+    a = jnp.stack([dot(w, w) for w in d], axis=-1)
+    Q = _quadrics(v)
+    D1 = a[..., 2, None, None] * Q[0] - a[..., 0, None, None] * Q[2]
+    D2 = a[..., 2, None, None] * Q[1] - a[..., 1, None, None] * Q[2]
     normals, found, _ = _plane_pair(D1, D2)
-    depths, valid = _depths_on_planes(normals, c, a)
-    depths = _polish(depths, c[..., None, :], a[..., None, :], steps=1)
+    depths, valid = _depths_on_planes(normals, Q, a)
+    depths = _polish(depths, v[..., None, :], a[..., None, :], steps=1)
     # The polished depths must still solve the quadrics: a filter against spurious roots (whose
     # misfit is of the order of the distances), loose enough for the rounding of nearly
     # parallel bearings (1 - y_i . y_j is small) in float32.
-    misfit, _ = _misfit(depths, c[..., None, :], a[..., None, :])
+    misfit, _ = _misfit(depths, v[..., None, :], a[..., None, :])
     tolerance = eps(X.dtype) ** (1 / 3) * jnp.sum(a, axis=-1, keepdims=True)
     solved = jnp.all(jnp.abs(misfit) <= tolerance[..., None], axis=-1)
     P = depths[..., None] * y[..., None, :, :]  # (..., 4, 3, 3) camera-frame points

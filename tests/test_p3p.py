@@ -77,15 +77,47 @@ def test_solutions_match_opencv():
 
 
 def test_float32():
-    """float32 finds the true pose to about 1e-3 on almost every triple (nearly parallel rays
-    leave 1 - cos of their angles few significant digits)."""
+    """float32 finds the true pose to about 1e-6 (median) and within 1e-2 on almost every
+    triple."""
     rng = np.random.default_rng(2)
     T, X, P = _triples(rng, 2000, np.float32)
     T_solutions, valid = jf.pose.p3p(X, P)
     assert T_solutions.dtype == jnp.float32
     error = _closest(T_solutions, valid, T)
-    assert np.median(error) < 1e-4
+    assert np.median(error) < 1e-5
     assert np.mean(error < 1e-2) > 0.99
+
+
+def _near_degenerate(rng, n, kind):
+    """n random poses and camera-frame points that make nearly parallel bearings: distant
+    points (about 1000 units ahead) or a thin triangle (the third point 0.1 off the line
+    through the other two, which are about 1.7 apart)."""
+    T, _, X_cam = _triples(rng, n)
+    if kind == "distant":
+        X_cam = X_cam + np.array([0.0, 0.0, 994.0])
+    else:
+        X_cam[:, 2] = 0.3 * X_cam[:, 0] + 0.7 * X_cam[:, 1] + 0.1 * rng.normal(size=(n, 3))
+    X_world = np.einsum("nji,nkj->nki", T[:, :3, :3], X_cam - T[:, None, :3, 3])
+    return T, X_world, X_cam
+
+
+@pytest.mark.parametrize(
+    ("kind", "median_factor", "p90_factor"), [("distant", 3, 3), ("thin", 10, 20)]
+)
+def test_float32_near_degenerate_as_exact_as_its_input_allows(kind, median_factor, p90_factor):
+    """Nearly parallel bearings in float32: almost always a solution, and errors within a few
+    times those of a float64 solve of the same float32 input (the error its rounding alone
+    causes). `y_i . y_j` near 1 in float32 would lose them (module docstring)."""
+    rng = np.random.default_rng(5)
+    T, X, P = _near_degenerate(rng, 2000, kind)
+    X, P = X.astype(np.float32), P.astype(np.float32)
+    error = _closest(*jf.pose.p3p(X, P), T)
+    floor = _closest(*jf.pose.p3p(X.astype(np.float64), P.astype(np.float64)), T)
+    found, floor_found = np.isfinite(error), np.isfinite(floor)
+    assert found.mean() > 0.99 and floor_found.mean() > 0.99
+    error, floor = error[found], floor[floor_found]
+    assert np.median(error) < median_factor * np.median(floor)
+    assert np.quantile(error, 0.9) < p90_factor * np.quantile(floor, 0.9)
 
 
 def test_degenerate_and_bad_input():
