@@ -31,6 +31,7 @@ _NAMESPACES = {
     "quaternion": jf.quaternion,
     "camera": jf.camera,
     "optim": jf.optim,
+    "pose": jf.pose,
 }
 
 
@@ -57,6 +58,19 @@ _T2 = np.asarray(jf.se3.exp(np.array([-1.0, 0.2, 0.1, -0.1, 0.7, 0.2])))
 _q = np.array([0.8, 0.2, -0.4, 0.4]) / np.linalg.norm([0.8, 0.2, -0.4, 0.4])
 _q2 = np.array([0.1, -0.7, 0.5, 0.5]) / np.linalg.norm([0.1, -0.7, 0.5, 0.5])
 _K = np.array([[500.0, 0.0, 320.0], [0.0, 480.0, 240.0], [0.0, 0.0, 1.0]])
+# Six points in front of the camera `_T`, their camera-frame coordinates and their pixels.
+_pose_points = np.array(
+    [
+        [0.1, 0.2, 0.3],
+        [-0.4, 0.1, 0.2],
+        [0.3, -0.3, -0.1],
+        [0.0, 0.5, -0.4],
+        [0.6, 0.0, 0.1],
+        [-0.2, -0.5, 0.4],
+    ]
+)
+_pose_cam = _pose_points @ _T[:3, :3].T + _T[:3, 3]
+_pose_pixels = _pose_cam[:, :2] / _pose_cam[:, 2:] @ _K[:2, :2].T + _K[:2, 2]
 _R2d = np.array([[np.cos(0.7), -np.sin(0.7)], [np.sin(0.7), np.cos(0.7)]])
 _T2d = np.array([[np.cos(0.7), -np.sin(0.7), 0.5], [np.sin(0.7), np.cos(0.7), -1.0], [0, 0, 1.0]])
 _p = np.array([0.3, -0.2, 4.0])
@@ -196,6 +210,9 @@ ARGS: dict[str, tuple[tuple, dict]] = {
     "camera.undistort": ((np.array([0.1, -0.2]), _dist), {"iterations": 5}),
     "camera.unproject": ((_K, np.array([300.0, 200.0]), np.array(2.0)), {}),
     "optim.tangent_gradient": ((_T, _T2), {}),
+    "pose.align": ((_pose_points, _pose_points @ _R.T + 0.5), {"with_scale": True}),
+    "pose.p3p": ((_pose_points[:6].reshape(2, 3, 3), _pose_cam[:6].reshape(2, 3, 3)), {}),
+    "pose.pnp": ((_K, _pose_points, _pose_pixels), {"distortion_model": "opencv"}),
 }
 
 NAMES = sorted(WRAPPED)
