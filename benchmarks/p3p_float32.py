@@ -21,7 +21,7 @@ N = 2000
 
 def _configurations(rng):
     """Camera-frame triples: generic (about 6 units ahead), distant (about 1000 ahead), thin
-    triangles (the third point `off` from the line through the other two, about 1.7 apart),
+    triangles (the third point `off` per axis from the line through the other two, about 2.3 apart),
     and points near the camera's plane (rays nearly 90 degrees off the axis)."""
     ahead = np.array([0.0, 0.0, 6.0])
     yield "generic", rng.normal(size=(N, 3, 3)) + ahead

@@ -90,8 +90,8 @@ def test_float32():
 
 def _near_degenerate(rng, n, kind):
     """n random poses and camera-frame points that make nearly parallel bearings: distant
-    points (about 1000 units ahead) or a thin triangle (the third point 0.1 off the line
-    through the other two, which are about 1.7 apart)."""
+    points (about 1000 units ahead) or a thin triangle (the third point 0.1 per axis off the line
+    through the other two, which are about 2.3 apart)."""
     T, _, X_cam = _triples(rng, n)
     if kind == "distant":
         X_cam = X_cam + np.array([0.0, 0.0, 994.0])

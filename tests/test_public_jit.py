@@ -211,7 +211,7 @@ ARGS: dict[str, tuple[tuple, dict]] = {
     "camera.unproject": ((_K, np.array([300.0, 200.0]), np.array(2.0)), {}),
     "optim.tangent_gradient": ((_T, _T2), {}),
     "pose.align": ((_pose_points, _pose_points @ _R.T + 0.5), {"with_scale": True}),
-    "pose.p3p": ((_pose_points[:6].reshape(2, 3, 3), _pose_cam[:6].reshape(2, 3, 3)), {}),
+    "pose.p3p": ((_pose_points.reshape(2, 3, 3), _pose_cam.reshape(2, 3, 3)), {}),
     "pose.pnp": ((_K, _pose_points, _pose_pixels), {"distortion_model": "opencv"}),
 }
 
