@@ -34,14 +34,19 @@ def pytest_configure(config):
 # The slowest files (worker-seconds, `pytest --durations=0`), scheduled first: with
 # `--dist loadfile` a slow file collected last would run alone at the end.
 SLOW_FIRST = (
-    "test_lsq_gradients.py",
-    "test_pose.py",
+    "test_public_jit.py",
+    "test_uncertain.py",
+    "test_trajectory.py",
+    "test_camera_models.py",
+    "test_ransac.py",
+    "test_bundle.py",
     "test_se3.py",
     "test_lsq.py",
-    "test_bundle.py",
-    "test_xla_cpu.py",
+    "test_sim3.py",
     "test_so3.py",
-    "test_trajectory.py",
+    "test_xla_cpu.py",
+    "test_pose.py",
+    "test_optim_manifold.py",
     "test_frames.py",
 )
 

@@ -47,18 +47,19 @@ def _loss(p):
 def test_tangent_gradients_equal_finite_differences_of_the_retraction():
     rng = np.random.default_rng(0)
     params = _params(rng)
-    value, grads = jf.optim.value_and_tangent_grad(_loss, _KINDS)(params)
+    # Jitted as in an optimiser's step (op by op, the reverse pass alone takes half a minute).
+    value, grads = jax.jit(jf.optim.value_and_tangent_grad(_loss, _KINDS))(params)
     np.testing.assert_allclose(float(value), float(_loss(params)), rtol=1e-14)
     zeros = jf.optim.zero_tangents(params, _KINDS)
     assert jax.tree.map(jnp.shape, grads) == jax.tree.map(jnp.shape, zeros)
     assert grads["S"].shape == (2, 7) and grads["heading"].shape == (1,)
     h = 1e-6
     flat, unflatten = jax.flatten_util.ravel_pytree(zeros)
+    # Compiled once: the 50 retracted losses then take milliseconds, not op-by-op dispatch.
+    moved = jax.jit(lambda d: _loss(jf.optim.retract(params, unflatten(d), _KINDS)))
     for i in rng.choice(flat.size, size=25, replace=False):
-        e = unflatten(jnp.zeros_like(flat).at[i].set(h))
-        minus = unflatten(jnp.zeros_like(flat).at[i].set(-h))
-        up = _loss(jf.optim.retract(params, e, _KINDS))
-        down = _loss(jf.optim.retract(params, minus, _KINDS))
+        up = moved(jnp.zeros_like(flat).at[i].set(h))
+        down = moved(jnp.zeros_like(flat).at[i].set(-h))
         numeric = float(up - down) / (2 * h)
         analytic = float(jax.flatten_util.ravel_pytree(grads)[0][i])
         np.testing.assert_allclose(analytic, numeric, rtol=1e-6, atol=1e-7)

@@ -206,10 +206,12 @@ def test_gradients_are_finite_and_match_finite_differences(dtype):
         ]
     )
     h = 1e-6
+    exp_jacobian = jax.jit(jax.jacfwd(jf.sim3.exp))  # compiled once for the nine points
+    log_jacobian = jax.jit(jax.jacfwd(jf.sim3.log))
     for xi in points.astype(dtype):
-        J = np.asarray(jax.jacfwd(jf.sim3.exp)(jnp.asarray(xi)))
+        J = np.asarray(exp_jacobian(jnp.asarray(xi)))
         S = jf.sim3.exp(jnp.asarray(xi))
-        G = np.asarray(jax.jacfwd(jf.sim3.log)(S))
+        G = np.asarray(log_jacobian(S))
         assert np.isfinite(J).all() and np.isfinite(G).all(), xi
         if dtype != np.float64:
             continue
