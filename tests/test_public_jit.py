@@ -69,8 +69,8 @@ _pose_points = np.array(
         [-0.2, -0.5, 0.4],
     ]
 )
-_pose_cam = _pose_points @ _T[:3, :3].T + _T[:3, 3]
-_pose_pixels = _pose_cam[:, :2] / _pose_cam[:, 2:] @ _K[:2, :2].T + _K[:2, 2]
+_pose_cam = np.asarray(jf.apply(_T, _pose_points))
+_pose_pixels = np.asarray(jf.camera.project(_K, _pose_cam))
 _R2d = np.array([[np.cos(0.7), -np.sin(0.7)], [np.sin(0.7), np.cos(0.7)]])
 _T2d = np.array([[np.cos(0.7), -np.sin(0.7), 0.5], [np.sin(0.7), np.cos(0.7), -1.0], [0, 0, 1.0]])
 _p = np.array([0.3, -0.2, 4.0])
