@@ -313,7 +313,10 @@ def fuse(T: ArrayLike, Sigma: ArrayLike, *, iterations: int = 10) -> tuple[jax.A
 
     Returns:
       `(T, Sigma)`: (..., 4, 4) fused frames and (..., 6, 6) covariances of their right
-      perturbations. NaN where a `Sigma_i` is not positive definite.
+      perturbations. NaN where a `Sigma_i` is not positive definite. Differentiable in both
+      modes: the fused frame's derivative is that of the exact minimiser (implicit
+      differentiation at the result, with the cost's exact Hessian), not that of the steps,
+      so it holds once the steps have converged, whatever `iterations`.
 
     Raises:
       ValueError: bad shapes, N differing between `T` and `Sigma`, iterations < 1.
@@ -333,15 +336,60 @@ def fuse(T: ArrayLike, Sigma: ArrayLike, *, iterations: int = 10) -> tuple[jax.A
     batch = jnp.broadcast_shapes(T_i.shape[:-3], Sigma_i.shape[:-3])
     T_i = jnp.broadcast_to(T_i, batch + T_i.shape[-3:])
     information = _spd_inverse(Sigma_i)
+    T_fused = _gauss_newton(jax.lax.stop_gradient((T_i, information)), iterations)
+    T_fused = _optimum(T_fused, T_i, information)
+    H, _ = _linearise(T_fused, T_i, information)
+    return T_fused, _spd_inverse(H)
+
+
+def _gauss_newton(estimates: tuple[jax.Array, jax.Array], iterations: int) -> jax.Array:
+    """`iterations` Gauss-Newton steps of the fusion's cost from the chordal mean."""
+    T_i, information = estimates
 
     def step(_, T_fused):
         H, g = _linearise(T_fused, T_i, information)
         d = jnp.linalg.solve(H, -g[..., None])[..., 0]
         return _se3.retract(T_fused, d)
 
-    T_fused = jax.lax.fori_loop(0, iterations, step, mean_frames(T_i))
-    H, _ = _linearise(T_fused, T_i, information)
-    return T_fused, _spd_inverse(H)
+    return jax.lax.fori_loop(0, iterations, step, mean_frames(T_i))
+
+
+@jax.custom_jvp
+def _optimum(T_fused: jax.Array, T_i: jax.Array, information: jax.Array) -> jax.Array:
+    """`T_fused`, the minimiser of the fusion's cost, differentiated as the exact minimiser of
+    the estimates `(T_i, information)` (`_optimum_jvp`), not through the steps that found it."""
+    return T_fused
+
+
+@_optimum.defjvp
+def _optimum_jvp(primals, tangents):
+    # Implicit differentiation of the optimality condition g = sum_i g_i(r_i) = 0 at T*, with
+    # g_i(r) = Jr^-1(r)^T Omega_i r the cost's gradient in T*'s right perturbation and
+    # r_i = log(T_i^-1 T*): T* + dT* = T* exp(delta), delta = -H^-1 dg, where
+    # dg = sum_i M_i dr_i + Jr^-1(r_i)^T dOmega_i r_i, M_i = dg_i/dr_i, and
+    # H = sum_i M_i Jr^-1(r_i), the derivative of g along T* exp(d) (dr_i/dd = Jr^-1(r_i));
+    # it differs from the cost's Hessian in d by terms in g, zero at the optimum. The steps'
+    # own derivative agrees at convergence but compiles slower, the more so the more
+    # iterations (benchmarks/NOTES.md, "Log").
+    T_fused, T_i, information = primals
+    _, d_T_i, d_information = tangents
+    r, d_r = jax.jvp(
+        lambda T_i: _se3.log(matmul(invert_rigid(T_i), T_fused[..., None, :, :])), (T_i,), (d_T_i,)
+    )
+    J = _se3.right_jacobian_inverse(r)
+
+    def g_i(r):
+        return matvec(transpose(_se3.right_jacobian_inverse(r)), matvec(information, r))
+
+    basis = jnp.eye(6, dtype=r.dtype).reshape((6,) + (1,) * (r.ndim - 1) + (6,))
+    directions = jnp.broadcast_to(basis, (6,) + r.shape)
+    M = jnp.moveaxis(jax.vmap(lambda e: jax.jvp(g_i, (r,), (e,))[1])(directions), 0, -1)
+    H = jnp.sum(matmul(M, J), axis=-3)
+    d_g = jnp.sum(matvec(M, d_r) + matvec(transpose(J), matvec(d_information, r)), axis=-2)
+    delta = -jnp.linalg.solve(H, d_g[..., None])[..., 0]
+    zero = jnp.zeros_like(delta)
+    _, d_T = jax.jvp(lambda d: _se3.retract(T_fused, d), (zero,), (delta,))
+    return T_fused, d_T
 
 
 def mahalanobis(

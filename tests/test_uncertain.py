@@ -621,6 +621,29 @@ def test_gradients_match_finite_differences(name):
     np.testing.assert_allclose(gradient, fd, atol=1e-6 * scale, err_msg=name)
 
 
+def test_fuse_forward_mode_matches_finite_differences():
+    """`fuse`'s implicit derivative in forward mode (`jax.jvp`) along a random direction of
+    the twists and covariances, against a central difference, float64; the estimates 0.3
+    apart, so that the Hessian's second-order terms (left out by Gauss-Newton's) matter."""
+    rng = np.random.default_rng(23)
+    T_a, S_a, _, S_b, _ = _arguments(rng)
+    T_b = np.asarray(jf.se3.retract(T_a, 0.3 * rng.normal(size=6)))
+    g = _twist_input(
+        lambda A, S, B, R: U.fuse(jnp.stack([A, B]), jnp.stack([S, R]), iterations=20),
+        T_a,
+        S_a,
+        T_b,
+        S_b,
+    )
+    x, v, h = jnp.zeros(54), jnp.asarray(rng.normal(size=54)), 1e-6
+    _, tangent = jax.jit(lambda x, v: jax.jvp(g, (x,), (v,)))(x, v)
+    f = jax.jit(g)
+    for d, plus, minus in zip(tangent, f(x + h * v), f(x - h * v), strict=True):
+        fd = (np.asarray(plus) - np.asarray(minus)) / (2 * h)
+        assert_finite(np.asarray(d))
+        np.testing.assert_allclose(d, fd, atol=1e-6 * max(1.0, np.abs(fd).max()))
+
+
 def test_mahalanobis_gradient_at_zero_distance():
     """At `T_other = T` exactly (identity frames: `eps` is exactly 0) the gradient is zero,
     not NaN (double where around sqrt). For other frames `T^-1 T` rounds to `eps ~ 1e-16`,
