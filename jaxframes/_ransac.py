@@ -264,9 +264,19 @@ def _ransac_flat(options: _Options, K, P, uv, mask, dist, key) -> RansacResult:
     inliers = _inliers(options, K, T, P, uv, usable, dist)
     refined_ok = jnp.ones_like(found)
     refined_status = jnp.zeros(P.shape[0], jnp.int32)
-    for _ in range(options.local_rounds):
+    for i in range(options.local_rounds):
+        # Only the last round is differentiated: the rounds before choose its start and its
+        # inliers, on which its optimum does not depend (`refine`'s implicit derivative).
+        held = i < options.local_rounds - 1
+        K_i, P_i, uv_i, dist_i = (K_held, P_held, uv_held, dist_held) if held else (K, P, uv, dist)
         result = refine(
-            K, T, P, uv, mask=inliers, distortion=dist, distortion_model=options.distortion_model
+            K_i,
+            T,
+            P_i,
+            uv_i,
+            mask=inliers,
+            distortion=dist_i,
+            distortion_model=options.distortion_model,
         )
         T = cast(jax.Array, jnp.where(result.ok[:, None, None], result.T_cam_world, T))
         refined_ok, refined_status = result.ok, result.status
