@@ -20,6 +20,8 @@ from absl.testing import parameterized
 import jaxframes as jf
 from jaxframes import _jit
 
+pytestmark = pytest.mark.float64("compares compiled and plain results to 1e-12")
+
 _NAMESPACES = {
     "jf": jf,
     "so3": jf.so3,
@@ -278,10 +280,11 @@ def _plain_result(name):
 
 @pytest.mark.parametrize("name", NAMES)
 def test_lists_and_jax_arrays_accepted(name):
+    """Nested lists and jax arrays give what the plain function gives on the NumPy arrays."""
     args, kwargs = ARGS[name]
-    fn, plain = WRAPPED[name], _plain(name)
+    fn = WRAPPED[name]
     as_lists = [a.tolist() if isinstance(a, np.ndarray) else a for a in args]
-    _assert_tree_close(fn(*as_lists, **kwargs), plain(*as_lists, **kwargs))
+    _assert_tree_close(fn(*as_lists, **kwargs), _plain_result(name))
     as_jax = [jnp.asarray(a) if isinstance(a, np.ndarray) else a for a in args]
     _assert_tree_close(fn(*as_jax, **kwargs), _plain_result(name))
 

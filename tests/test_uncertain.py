@@ -652,12 +652,13 @@ def test_mahalanobis_gradient_at_zero_distance():
     rng = np.random.default_rng(22)
     T, S, *_ = _arguments(rng)
     bound = np.sqrt(np.linalg.eigvalsh(S).min() ** -1) * 1.01
+
+    def distance(x, frame, squared):
+        return U.mahalanobis(frame, S, jf.se3.retract(frame, x), squared=squared)
+
+    gradient_of = jax.jit(jax.grad(distance), static_argnums=2)  # one compile per `squared`
     for frame, squared in ((np.eye(4), False), (np.eye(4), True), (T, False), (T, True)):
-
-        def distance(x, frame=frame, squared=squared):
-            return U.mahalanobis(frame, S, jf.se3.retract(frame, x), squared=squared)
-
-        gradient = np.asarray(jax.jit(jax.grad(distance))(jnp.zeros(6)))
+        gradient = np.asarray(gradient_of(jnp.zeros(6), frame, squared))
         assert_finite(gradient)
         if frame is not T:
             np.testing.assert_array_equal(gradient, np.zeros(6))
