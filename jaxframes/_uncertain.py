@@ -381,15 +381,14 @@ def _optimum_jvp(primals, tangents):
     def g_i(r):
         return matvec(transpose(_se3.right_jacobian_inverse(r)), matvec(information, r))
 
-    basis = jnp.eye(6, dtype=r.dtype).reshape((6,) + (1,) * (r.ndim - 1) + (6,))
-    directions = jnp.broadcast_to(basis, (6,) + r.shape)
-    M = jnp.moveaxis(jax.vmap(lambda e: jax.jvp(g_i, (r,), (e,))[1])(directions), 0, -1)
+    def column(e):  # M e, the same direction for every estimate
+        return jax.jvp(g_i, (r,), (jnp.broadcast_to(e, r.shape),))[1]
+
+    M = jax.vmap(column, out_axes=-1)(jnp.eye(6, dtype=r.dtype))
     H = jnp.sum(matmul(M, J), axis=-3)
     d_g = jnp.sum(matvec(M, d_r) + matvec(transpose(J), matvec(d_information, r)), axis=-2)
     delta = -jnp.linalg.solve(H, d_g[..., None])[..., 0]
-    zero = jnp.zeros_like(delta)
-    _, d_T = jax.jvp(lambda d: _se3.retract(T_fused, d), (zero,), (delta,))
-    return T_fused, d_T
+    return T_fused, matmul(T_fused, _se3.hat(delta))  # d/dt T* exp(t delta) at t = 0
 
 
 def mahalanobis(
