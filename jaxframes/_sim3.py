@@ -30,7 +30,7 @@ from jax.typing import ArrayLike
 
 from . import _checking, _so3
 from ._frames import _assemble, _frame_arg, compose
-from ._matrix import eye_like, matmul
+from ._matrix import cross, dot, eye_like, matmul
 from ._numerics import horner
 from ._validation import align_batch, as_float_arrays, check_trailing_shape
 
@@ -75,10 +75,9 @@ def _scale_coefficient(sigma: jax.Array) -> jax.Array:
     return jnp.where(small, series, jnp.expm1(safe) / safe)
 
 
-def _coefficients(omega: jax.Array, sigma: jax.Array) -> tuple[jax.Array, ...]:
-    """`(A, B, C)` of `W = A I + B hat(omega) + C hat(omega)^2`, each (..., 1)."""
-    sigma = sigma[..., None]
-    theta_sq = _so3._squared_angle(omega)
+def _coefficients(sigma: jax.Array, theta_sq: jax.Array) -> tuple[jax.Array, ...]:
+    """`(A, B, C)` of `W = A I + B hat(omega) + C hat(omega)^2` from `sigma` and `theta^2`,
+    each (..., 1)."""
     A = _scale_coefficient(sigma)
     # The series: with z^n = p_n + i theta q_n and r_n = (sigma^n - p_n) / theta^2,
     # B = sum_n q_n / (n + 1)! and C = sum_n r_n / (n + 1)!; z^(n+1) = z z^n gives the
@@ -93,12 +92,18 @@ def _coefficients(omega: jax.Array, sigma: jax.Array) -> tuple[jax.Array, ...]:
         C_series = C_series + r / math.factorial(n + 1)
     # The closed forms, never evaluated at |z| < 1 (double where).
     s = jnp.where(small, 1.0, sigma)
-    a, b = _so3._coefficients(omega, "ab")
+    a, b = _so3._angle_coefficients(theta_sq, "ab")
     z_sq = s * s + theta_sq
     e = jnp.exp(s)
     B_closed = (e * (s * a - 1 + theta_sq * b) + 1) / z_sq
     C_closed = (jnp.where(small, 1.0, A) - e * (a - s * b)) / z_sq
     return A, jnp.where(small, B_series, B_closed), jnp.where(small, C_series, C_closed)
+
+
+def _parts(xi: jax.Array) -> tuple[jax.Array, ...]:
+    """`(v, omega, sigma, theta^2)` of tangents, `sigma` and `theta^2` (..., 1)."""
+    omega = xi[..., 3:6]
+    return xi[..., :3], omega, xi[..., 6:], _so3._squared_angle(omega)
 
 
 def hat(xi: ArrayLike) -> jax.Array:
@@ -147,11 +152,11 @@ def exp(xi: ArrayLike) -> jax.Array:
       (..., 4, 4) similarities `[[s R, t], [0, 1]]`.
     """
     xi = _tangent_arg(xi)
-    v, omega, sigma = xi[..., :3], xi[..., 3:6], xi[..., 6]
-    A, B, C = _coefficients(omega, sigma)
+    v, omega, sigma, theta_sq = _parts(xi)
+    A, B, C = _coefficients(sigma, theta_sq)
     # W = A I + B hat(omega) + C hat(omega)^2 = (A - theta^2 C) I + B hat(omega) + C omega omega^T.
-    t = _so3._combine_apply(omega, A - _so3._squared_angle(omega) * C, B, C, v)
-    return _assemble(jnp.exp(sigma)[..., None, None] * _so3.exp(omega), t)
+    t = _so3._combine_apply(omega, A - theta_sq * C, B, C, v)
+    return _assemble(jnp.exp(sigma)[..., None] * _so3.exp(omega), t)
 
 
 def _scale_and_rotation(S: jax.Array) -> tuple[jax.Array, jax.Array]:
@@ -179,8 +184,8 @@ def log(S: ArrayLike) -> jax.Array:
     s, R = _scale_and_rotation(S)
     _checking.rotation_matrix(R, "sim3.log")
     omega, sigma = _so3.log(R), jnp.log(s)
-    A, B, C = _coefficients(omega, sigma)
     theta_sq = _so3._squared_angle(omega)
+    A, B, C = _coefficients(sigma[..., None], theta_sq)
     P = A - theta_sq * C
     m = P * P + theta_sq * B * B
     z = (B * B - P * C) / (A * m)
@@ -210,16 +215,47 @@ def adjoint(S: ArrayLike) -> jax.Array:
     return jnp.concatenate(rows, axis=-2)
 
 
-def _jacobian(xi: jax.Array, left: bool) -> jax.Array:
-    """Column j is `vee(d_j exp(xi) exp(xi)^-1)` (left) or `vee(exp(xi)^-1 d_j exp(xi))`
-    (right): the derivative of the exact `exp` in each tangent direction."""
-    S_inv = exp(-xi)
+def _left_jacobian(xi: jax.Array) -> jax.Array:
+    """`Jl(xi) = [[W, M, dt/dsigma - t], [0, Jl(omega), 0], [0, 0, 1]]`, where `t = W v` is the
+    translation of `exp(xi)` and `M = dt/domega + hat(t) Jl(omega)` (from `d exp(xi) exp(xi)^-1`:
+    the rotation's rows are SO(3)'s, the translation's `dt - (dsigma I + hat(Jl(omega)
+    domega)) t`).
 
-    def column(direction: jax.Array) -> jax.Array:
-        dS = jax.jvp(exp, (xi,), (jnp.broadcast_to(direction, xi.shape),))[1]
-        return vee(matmul(dS, S_inv) if left else matmul(S_inv, dS))
-
-    return jax.vmap(column, out_axes=-1)(jnp.eye(7, dtype=xi.dtype))
+    With `u = omega x v`, `w = omega x u`, `s = omega . v` and `t = A v + B u + C w`:
+    `dt/dsigma = A_s v + B_s u + C_s w` and `dt/domega = 2 (B_t u + C_t w) omega^T - B hat(v)
+    + C (s I + omega v^T - 2 v omega^T)` (subscripts: derivatives in `sigma` and `theta^2`,
+    from the coefficients' own forms); with `Jl(omega) = a I + b hat(omega) + c omega omega^T`
+    and `t . omega = A s`, `hat(t) Jl(omega) = a hat(t) + b (omega t^T - A s I) + c (t x omega)
+    omega^T`. Outer products and the scalar coefficients' derivatives only: differentiating
+    `exp` in seven directions differentiated the series again for every direction, and a
+    gradient of it compiled for minutes.
+    """
+    v, omega, sigma, theta_sq = _parts(xi)
+    one = jnp.ones_like(sigma)
+    (A, B, C), (A_s, B_s, C_s) = jax.jvp(lambda x: _coefficients(x, theta_sq), (sigma,), (one,))
+    _, (_, B_t, C_t) = jax.jvp(lambda x: _coefficients(sigma, x), (theta_sq,), (one,))
+    a, b, c = _so3._angle_coefficients(theta_sq, "abc")
+    u = cross(omega, v)
+    w = cross(omega, u)
+    s = dot(omega, v)[..., None]
+    t = A * v + B * u + C * w
+    left = 2 * (B_t * u + C_t * w) + c * cross(t, omega) - 2 * C * v  # times omega^T
+    right = C * v + b * t  # omega times its transpose
+    M = (
+        left[..., :, None] * omega[..., None, :]
+        + omega[..., :, None] * right[..., None, :]
+        + _so3.hat(a * t - B * v)
+        + ((C - b * A) * s)[..., None] * eye_like(_so3.hat(v))
+    )
+    scale_column = (A_s * v + B_s * u + C_s * w - t)[..., None]
+    Jl_omega = _so3._combine(omega, a, b, c)
+    zeros = jnp.zeros_like(Jl_omega)
+    rows = [
+        jnp.concatenate([_so3._combine(omega, A - theta_sq * C, B, C), M, scale_column], axis=-1),
+        jnp.concatenate([zeros, Jl_omega, jnp.zeros_like(scale_column)], axis=-1),
+        jnp.concatenate([zeros[..., :1, :], zeros[..., :1, :], one[..., None]], axis=-1),
+    ]
+    return jnp.concatenate(rows, axis=-2)
 
 
 def left_jacobian(xi: ArrayLike) -> jax.Array:
@@ -231,7 +267,7 @@ def left_jacobian(xi: ArrayLike) -> jax.Array:
     Returns:
       (..., 7, 7) matrices.
     """
-    return _jacobian(_tangent_arg(xi), left=True)
+    return _left_jacobian(_tangent_arg(xi))
 
 
 def right_jacobian(xi: ArrayLike) -> jax.Array:
@@ -243,7 +279,7 @@ def right_jacobian(xi: ArrayLike) -> jax.Array:
     Returns:
       (..., 7, 7) matrices.
     """
-    return _jacobian(_tangent_arg(xi), left=False)
+    return _left_jacobian(-_tangent_arg(xi))
 
 
 def invert(S: ArrayLike) -> jax.Array:

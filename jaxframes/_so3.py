@@ -128,8 +128,12 @@ def _coefficients(phi: jax.Array, names: str) -> tuple[jax.Array, ...]:
       f: (2t - 3 sin t + t cos t)/(2t^5) = 1/120 - t^2/2520 + t^4/120960 - t^6/9979200
     e and f are the coefficients of the SE(3) Jacobian's Q block (Barfoot 2017, eq 7.86).
     """
-    theta_sq = _squared_angle(phi)
-    small = theta_sq < small_angle_threshold(phi.dtype) ** 2
+    return _angle_coefficients(_squared_angle(phi), names)
+
+
+def _angle_coefficients(theta_sq: jax.Array, names: str) -> tuple[jax.Array, ...]:
+    """`_coefficients` of the squared angle itself."""
+    small = theta_sq < small_angle_threshold(theta_sq.dtype) ** 2
     # Double where: the closed forms only ever see an angle of at least the threshold.
     t_sq = jnp.where(small, 1.0, theta_sq)
     t = jnp.sqrt(t_sq)

@@ -188,23 +188,27 @@ def test_jacobians_equal_the_series_of_ad_and_finite_differences(dtype):
             np.testing.assert_allclose(Jr[k], numeric, atol=1e-7 * max(1, np.abs(Jr[k]).max()))
 
 
+# Angle 0, log scale 0, both tiny, the series' edge and near pi.
+_GRADIENT_POINTS = np.array(
+    [
+        [0.3, -0.2, 0.5, 0.0, 0.0, 0.0, 0.0],
+        [0.3, -0.2, 0.5, 1e-9, -2e-9, 1e-9, 1e-8],
+        [0.3, -0.2, 0.5, 0.0, 0.0, 0.0, -1e-8],
+        [0.3, -0.2, 0.5, 1e-5, 0.0, 0.0, 0.0],
+        [1.0, 2.0, -1.0, 0.6, 0.0, 0.8, 1e-9],  # |z| = 1 from the angle alone
+        [1.0, 2.0, -1.0, 0.0, 0.0, 0.0, 1.0],  # |z| = 1 from the scale alone
+        [1.0, 2.0, -1.0, 0.3, 0.4, 0.0, 0.8],
+        [1.0, 2.0, -1.0, 0.0, 0.0, np.pi - 1e-4, -2.0],
+        [-5.0, 0.5, 2.0, 1.2, -0.7, 0.4, 2.5],
+    ]
+)
+
+
 @pytest.mark.parametrize("dtype", [np.float64, np.float32])
 def test_gradients_are_finite_and_match_finite_differences(dtype):
     """The Jacobians of exp and log by autodiff at angle 0, log scale 0, both tiny, the series'
     edge and near pi: finite in both dtypes, equal to central differences in float64."""
-    points = np.array(
-        [
-            [0.3, -0.2, 0.5, 0.0, 0.0, 0.0, 0.0],
-            [0.3, -0.2, 0.5, 1e-9, -2e-9, 1e-9, 1e-8],
-            [0.3, -0.2, 0.5, 0.0, 0.0, 0.0, -1e-8],
-            [0.3, -0.2, 0.5, 1e-5, 0.0, 0.0, 0.0],
-            [1.0, 2.0, -1.0, 0.6, 0.0, 0.8, 1e-9],  # |z| = 1 from the angle alone
-            [1.0, 2.0, -1.0, 0.0, 0.0, 0.0, 1.0],  # |z| = 1 from the scale alone
-            [1.0, 2.0, -1.0, 0.3, 0.4, 0.0, 0.8],
-            [1.0, 2.0, -1.0, 0.0, 0.0, np.pi - 1e-4, -2.0],
-            [-5.0, 0.5, 2.0, 1.2, -0.7, 0.4, 2.5],
-        ]
-    )
+    points = _GRADIENT_POINTS
     h = 1e-6
     exp_jacobian = jax.jit(jax.jacfwd(jf.sim3.exp))  # compiled once for the nine points
     log_jacobian = jax.jit(jax.jacfwd(jf.sim3.log))
@@ -233,6 +237,33 @@ def test_gradients_are_finite_and_match_finite_differences(dtype):
             axis=-1,
         ).reshape(7, 4, 4)
         np.testing.assert_allclose(G, numeric, atol=1e-7 * max(1, np.abs(G).max()))
+
+
+@pytest.mark.parametrize("dtype", [np.float64, np.float32])
+def test_jacobian_gradients_are_finite_and_match_finite_differences(dtype):
+    """The gradient of a weighted sum of `left_jacobian`'s entries (so also of `right_jacobian`,
+    `Jl(-xi)`) at the same delicate points: finite in both dtypes, equal to central differences
+    of the Jacobian in float64."""
+    points = _GRADIENT_POINTS.astype(dtype)
+    weights = np.random.default_rng(8).normal(size=(1, 7, 7)).astype(dtype)
+
+    def losses(xi):  # one per point, each of its own point only
+        return jnp.sum(weights * jf.sim3.left_jacobian(xi), axis=(-2, -1))
+
+    gradient = np.asarray(jax.jit(jax.grad(lambda xi: jnp.sum(losses(xi))))(jnp.asarray(points)))
+    assert gradient.dtype == dtype and np.isfinite(gradient).all()
+    if dtype != np.float64:
+        return
+    h = 1e-6
+    numeric = np.stack(
+        [
+            (np.asarray(losses(points + h * e)) - np.asarray(losses(points - h * e))) / (2 * h)
+            for e in np.eye(7)
+        ],
+        axis=-1,
+    )
+    scale = np.maximum(1, np.abs(gradient).max(axis=-1, keepdims=True))
+    np.testing.assert_allclose(gradient / scale, numeric / scale, atol=1e-7)
 
 
 def test_parts_invert_retract_local_and_interpolate():
