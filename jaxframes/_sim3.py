@@ -22,10 +22,14 @@ S @ exp(d)`.
 
 from __future__ import annotations
 
+import functools
 import math
+from collections.abc import Sequence
+from typing import cast
 
 import jax
 import jax.numpy as jnp
+from jax.custom_derivatives import SymbolicZero
 from jax.typing import ArrayLike
 
 from . import _checking, _so3
@@ -64,14 +68,101 @@ def _tangent_arg(xi: ArrayLike, name: str = "xi") -> jax.Array:
     return xi
 
 
+@functools.cache
+def _series(terms: int) -> tuple[tuple[tuple[float, ...], ...], ...]:
+    """The power series of `B` and `C` in `sigma` and `theta^2` up to `z^(terms - 1)`: for each,
+    rows `j` of the coefficients of `sigma^i theta^(2j)`.
+
+    From `B = sum_n q_n / (n + 1)!` and `C = sum_n r_n / (n + 1)!` with `z^n = p_n + i theta q_n`
+    and `r_n = (sigma^n - p_n) / theta^2`; by the binomial theorem `q_n = sum_k (-1)^k
+    binom(n, 2k + 1) sigma^(n-2k-1) theta^(2k)` and `r_n = sum_(k>=1) (-1)^(k+1) binom(n, 2k)
+    sigma^(n-2k) theta^(2k-2)`.
+    """
+    B = [[0.0] * terms for _ in range(terms)]
+    C = [[0.0] * terms for _ in range(terms)]
+    for n in range(1, terms):
+        weight = 1 / math.factorial(n + 1)
+        for k in range(n // 2 + 1):
+            if 2 * k + 1 <= n:
+                B[k][n - 2 * k - 1] += (-1) ** k * math.comb(n, 2 * k + 1) * weight
+            if k >= 1:
+                C[k - 1][n - 2 * k] += (-1) ** (k + 1) * math.comb(n, 2 * k) * weight
+    return tuple(_trimmed(rows) for rows in (B, C))
+
+
+def _trimmed(rows: Sequence[Sequence[float]]) -> tuple[tuple[float, ...], ...]:
+    """Rows without their trailing zeros, and without trailing empty rows."""
+    out = [tuple(row[: max((i + 1 for i, c in enumerate(row) if c), default=0)]) for row in rows]
+    while out and not out[-1]:
+        out.pop()
+    return tuple(out)
+
+
+@functools.partial(jax.custom_jvp, nondiff_argnums=(0,))
+def _polynomial(rows: tuple[tuple[float, ...], ...], x: jax.Array, y: jax.Array) -> jax.Array:
+    """`sum_ij rows[j][i] x^i y^j` (Horner's scheme in `y` of Horner's in `x`).
+
+    Its derivatives are the polynomials of the differentiated coefficients, evaluated the same
+    way (`_polynomial_tangent`), so a derivative of any order costs one evaluation per
+    direction: differentiated by autodiff, Horner's scheme (or the series' recurrence) grows the
+    program by its own size per order, and that dominated the compile of `left_jacobian`'s
+    gradient (benchmarks/NOTES.md, Log).
+    """
+    result = jnp.zeros_like(x)
+    for row in reversed(rows):
+        result = result * y + (horner(x, row) if row else 0.0)
+    return result
+
+
+def _polynomial_tangent(rows, x, y, dx, dy) -> jax.Array:
+    """The derivative of `_polynomial(rows, x, y)` along `(dx, dy)`."""
+    by_x = _trimmed([[i * c for i, c in enumerate(row)][1:] for row in rows])
+    by_y = _trimmed([[j * c for c in row] for j, row in enumerate(rows)][1:])
+    tangent = jnp.zeros_like(x)
+    for d_rows, d in ((by_x, dx), (by_y, dy)):
+        if not isinstance(d, SymbolicZero):  # a direction held still costs nothing
+            tangent = tangent + _polynomial(d_rows, x, y) * d
+    return tangent
+
+
+def _polynomial_jvp(rows, primals, tangents):
+    return _polynomial(rows, *primals), _polynomial_tangent(rows, *primals, *tangents)
+
+
+_polynomial.defjvp(_polynomial_jvp, symbolic_zeros=True)
+
+
+@jax.custom_jvp
+def _series_values(s: jax.Array, t_sq: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """`B` and `C` from their series (`_series`) at `sigma = s`, `theta^2 = t_sq`, by the
+    recurrence `z^(n+1) = z z^n`, which shares its work between the two (all polynomials in
+    `sigma` and `theta^2`): about half the operations of the two polynomials. Derivatives are
+    the polynomials'."""
+    p, q, r = jnp.ones_like(s), jnp.zeros_like(s), jnp.zeros_like(s)
+    B, C = jnp.zeros_like(s), jnp.zeros_like(s)
+    for n in range(1, _terms(s.dtype)):
+        p, q, r = s * p - t_sq * q, p + s * q, s * r + q
+        B = B + q / math.factorial(n + 1)
+        C = C + r / math.factorial(n + 1)
+    return B, C
+
+
+def _series_values_jvp(primals, tangents):
+    B_rows, C_rows = _series(_terms(primals[0].dtype))
+    tangent_B = _polynomial_tangent(B_rows, *primals, *tangents)
+    return _series_values(*primals), (tangent_B, _polynomial_tangent(C_rows, *primals, *tangents))
+
+
+_series_values.defjvp(_series_values_jvp, symbolic_zeros=True)
+
+
 def _scale_coefficient(sigma: jax.Array) -> jax.Array:
     """`A = (e^sigma - 1) / sigma = sum_n sigma^n / (n + 1)!`, the series for `|sigma| < 1`."""
     small = jnp.abs(sigma) < 1
     safe = jnp.where(small, 1.0, sigma)  # double where: the closed form never sees 0
-    series = horner(
-        jnp.where(small, sigma, 0.0),
-        tuple(1 / math.factorial(n + 1) for n in range(_terms(sigma.dtype))),
-    )
+    row = tuple(1 / math.factorial(n + 1) for n in range(_terms(sigma.dtype)))
+    x = jnp.where(small, sigma, 0.0)
+    series = cast(jax.Array, _polynomial((row,), x, jnp.zeros_like(x)))
     return jnp.where(small, series, jnp.expm1(safe) / safe)
 
 
@@ -79,17 +170,9 @@ def _coefficients(sigma: jax.Array, theta_sq: jax.Array) -> tuple[jax.Array, ...
     """`(A, B, C)` of `W = A I + B hat(omega) + C hat(omega)^2` from `sigma` and `theta^2`,
     each (..., 1)."""
     A = _scale_coefficient(sigma)
-    # The series: with z^n = p_n + i theta q_n and r_n = (sigma^n - p_n) / theta^2,
-    # B = sum_n q_n / (n + 1)! and C = sum_n r_n / (n + 1)!; z^(n+1) = z z^n gives the
-    # recurrence below (all polynomials in sigma and theta^2).
     small = sigma * sigma + theta_sq < 1
     s, t_sq = jnp.where(small, sigma, 0.0), jnp.where(small, theta_sq, 0.0)
-    p, q, r = jnp.ones_like(s), jnp.zeros_like(s), jnp.zeros_like(s)
-    B_series, C_series = jnp.zeros_like(s), jnp.zeros_like(s)
-    for n in range(1, _terms(sigma.dtype)):
-        p, q, r = s * p - t_sq * q, p + s * q, s * r + q
-        B_series = B_series + q / math.factorial(n + 1)
-        C_series = C_series + r / math.factorial(n + 1)
+    B_series, C_series = cast(tuple[jax.Array, jax.Array], _series_values(s, t_sq))
     # The closed forms, never evaluated at |z| < 1 (double where).
     s = jnp.where(small, 1.0, sigma)
     a, b = _so3._angle_coefficients(theta_sq, "ab")
