@@ -266,8 +266,29 @@ def p3p(points_world: ArrayLike, bearings: ArrayLike) -> tuple[jax.Array, jax.Ar
     return _p3p(jnp.broadcast_to(X, batch + (3, 3)), jnp.broadcast_to(y, batch + (3, 3)))
 
 
-def _p3p(X: jax.Array, y: jax.Array) -> tuple[jax.Array, jax.Array]:
-    """`p3p` on checked (..., 3, 3) arrays of one dtype and batch shape."""
+def _implicit_depths(depths: jax.Array, ok: jax.Array, v: jax.Array, a: jax.Array) -> jax.Array:
+    """The (held) solved `depths` (..., 4, 3), with the derivative that the implicit function
+    theorem gives them: `dl = -J^-1 dr`, `r = Q(l) - a` the misfit of the quadrics in the
+    versines `v` and squared distances `a` (..., 3), `J` its Jacobian in the depths. Only where
+    `ok` and `J` is regular; the value is `depths` itself."""
+    r, J = _misfit(depths, v[..., None, :], a[..., None, :])
+    J = jax.lax.stop_gradient(J)
+    regular = ok & (det3(J) != 0)
+    J = jnp.where(regular[..., None, None], J, eye_like(J))
+    step = jnp.sum(adjugate3(J) * r[..., None, :], axis=-1) / det3(J)[..., None]
+    return depths - (step - jax.lax.stop_gradient(step))
+
+
+def _p3p(X: jax.Array, y: jax.Array, derivatives: bool = True) -> tuple[jax.Array, jax.Array]:
+    """`p3p` on checked (..., 3, 3) arrays of one dtype and batch shape.
+
+    Derivatives: the solve (cubic, plane pair, polish) runs on held inputs and the depths take
+    their implicit derivative (`_implicit_depths`); the pose follows from them by autodiff.
+    Autodiff through the solve gave NaN (square roots and arc-cosines at their branch points,
+    selects between roots), and every solution's derivative reaches the shared inputs, so the
+    solutions that are not valid are evaluated on stand-in points. `derivatives=False` (the
+    sampling loop of `ransac`, whose inputs are held) leaves that out; the values are the same.
+    """
     y = _unit(y)
     # 1 - y_i . y_j to full relative precision, however parallel the bearings.
     v = jnp.stack(
@@ -276,29 +297,34 @@ def _p3p(X: jax.Array, y: jax.Array) -> tuple[jax.Array, jax.Array]:
     )
     d = [X[..., i, :] - X[..., j, :] for i, j in _PAIRS]
     a = jnp.stack([dot(w, w) for w in d], axis=-1)
-    Q = _quadrics(v)
-    D1 = a[..., 2, None, None] * Q[0] - a[..., 0, None, None] * Q[2]
-    D2 = a[..., 2, None, None] * Q[1] - a[..., 1, None, None] * Q[2]
+    v_held, a_held = jax.lax.stop_gradient((v, a))
+    Q = _quadrics(v_held)
+    D1 = a_held[..., 2, None, None] * Q[0] - a_held[..., 0, None, None] * Q[2]
+    D2 = a_held[..., 2, None, None] * Q[1] - a_held[..., 1, None, None] * Q[2]
     normals, found, _ = _plane_pair(D1, D2)
-    depths, valid = _depths_on_planes(normals, Q, a)
-    depths = _polish(depths, v[..., None, :], a[..., None, :], steps=1)
+    depths, valid = _depths_on_planes(normals, Q, a_held)
+    depths = _polish(depths, v_held[..., None, :], a_held[..., None, :], steps=1)
     # The polished depths must still solve the quadrics: a filter against spurious roots (whose
     # misfit is of the order of the distances), loose enough for the rounding of nearly
     # parallel bearings (1 - y_i . y_j is small) in float32.
-    misfit, _ = _misfit(depths, v[..., None, :], a[..., None, :])
-    tolerance = eps(X.dtype) ** (1 / 3) * jnp.sum(a, axis=-1, keepdims=True)
+    misfit, _ = _misfit(depths, v_held[..., None, :], a_held[..., None, :])
+    tolerance = eps(X.dtype) ** (1 / 3) * jnp.sum(a_held, axis=-1, keepdims=True)
     solved = jnp.all(jnp.abs(misfit) <= tolerance[..., None], axis=-1)
-    P = depths[..., None] * y[..., None, :, :]  # (..., 4, 3, 3) camera-frame points
-    Xs = jnp.broadcast_to(X[..., None, :, :], P.shape)
-    F_cam = _frame(P[..., 0, :], P[..., 1, :], P[..., 2, :])
-    F_world = _frame(Xs[..., 0, :], Xs[..., 1, :], Xs[..., 2, :])
-    R = matmul(F_cam, transpose(F_world))
-    t = jnp.mean(P, axis=-2) - matvec(R, jnp.mean(Xs, axis=-2))
     # World points on a line leave the rotation about it free: no solution.
     area = safe_norm(cross(d[0], d[1]))
     spread = jnp.sqrt(jnp.sum(a, axis=-1))
     proper = area > jnp.sqrt(eps(X.dtype)) * spread * spread
     ok = found[..., None] & valid & solved & proper[..., None]
+    if derivatives:
+        depths = _implicit_depths(jnp.where(ok[..., None], depths, 1.0), ok, v, a)
+    P = depths[..., None] * y[..., None, :, :]  # (..., 4, 3, 3) camera-frame points
+    Xs = jnp.broadcast_to(X[..., None, :, :], P.shape)
+    if derivatives:  # the unit axes' tips (a proper triangle) where no solution is valid
+        P, Xs = (jnp.where(ok[..., None, None], Z, eye_like(Z)) for Z in (P, Xs))
+    F_cam = _frame(P[..., 0, :], P[..., 1, :], P[..., 2, :])
+    F_world = _frame(Xs[..., 0, :], Xs[..., 1, :], Xs[..., 2, :])
+    R = matmul(F_cam, transpose(F_world))
+    t = jnp.mean(P, axis=-2) - matvec(R, jnp.mean(Xs, axis=-2))
     ok = ok & jnp.all(jnp.isfinite(R), axis=(-2, -1)) & jnp.all(jnp.isfinite(t), axis=-1)
     T = _assemble(R, t)
     T = jnp.where(ok[..., None, None], T, jnp.eye(4, dtype=T.dtype))

@@ -143,7 +143,7 @@ def _step(options: _Options, K, P, uv, usable, dist, n, order, rays, key):
     triples = order[_distinct_triples(u[: 3 * samples].reshape(samples, 3), n)]
     # Written out once: XLA would otherwise fuse the solver into each pose's scoring and
     # repeat it there.
-    T, valid = materialize(_p3p(P[triples], rays[triples]))
+    T, valid = materialize(_p3p(P[triples], rays[triples], derivatives=False))
     T, valid = T.reshape(-1, 4, 4), valid.reshape(-1)
     # A preview on a random subset of the points, then the most promising poses on all.
     picks = (u[3 * samples :] * n.astype(u.dtype)).astype(jnp.int32)

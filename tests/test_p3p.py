@@ -151,3 +151,75 @@ def test_jit_vmap_and_broadcasting():
     # One set of world points against a (2, 6) batch of bearings.
     T_b, valid_b = jf.pose.p3p(X[0], np.stack([P, P]))
     assert T_b.shape == (2, 6, 4, 4, 4) and valid_b.shape == (2, 6, 4)
+
+
+def _solution_loss(weights, index):
+    """A loss of each problem's solution `index` (fixed), summed over the problems."""
+
+    def loss(X, y):
+        T_solutions, _ = jf.pose.p3p(X, y)
+        chosen = jnp.take_along_axis(T_solutions, index[:, None, None, None], axis=1)[:, 0]
+        return jnp.sum(weights * chosen)
+
+    return loss
+
+
+def test_gradients_match_finite_differences():
+    """Reverse and forward mode through the solver, with respect to the world points and the
+    bearings, against central differences (float64); finite in float32. The derivative is that
+    of the depths solving the three quadrics (implicit in the solve), so it holds for every
+    valid solution, not only the true pose."""
+    rng = np.random.default_rng(5)
+    T, X, P = _triples(rng, 6)
+    T_solutions, valid = jf.pose.p3p(X, P)
+    valid = np.asarray(valid)
+    # Per problem its last valid solution (the true pose is not always among the last).
+    index = jnp.asarray(3 - np.argmax(valid[:, ::-1], axis=1))
+    weights = jnp.asarray(rng.normal(size=(1, 4, 4)))
+    loss = _solution_loss(weights, index)
+    grad_X, grad_y = (np.asarray(g) for g in jax.grad(loss, argnums=(0, 1))(X, P))
+    assert np.isfinite(grad_X).all() and np.isfinite(grad_y).all()
+    h = 1e-6
+    for argnum, (base, gradient) in enumerate(((X, grad_X), (P, grad_y))):
+        numeric = np.zeros_like(base)
+        for k in np.ndindex(base.shape[1:]):
+            step = np.zeros_like(base)
+            step[(slice(None), *k)] = h
+            args_plus, args_minus = [X, P], [X, P]
+            args_plus[argnum], args_minus[argnum] = base + step, base - step
+            # Each problem's loss depends on its own inputs only: one difference per entry.
+            plus = jax.vmap(lambda a, b, i: _solution_loss(weights, i[None])(a[None], b[None]))
+            numeric[(slice(None), *k)] = (
+                np.asarray(plus(*args_plus, index)) - np.asarray(plus(*args_minus, index))
+            ) / (2 * h)
+        np.testing.assert_allclose(gradient, numeric, rtol=1e-5, atol=1e-6 * np.abs(numeric).max())
+    # Forward mode: the directional derivative along a random direction of the bearings.
+    direction = rng.normal(size=P.shape)
+    _, forward = jax.jvp(lambda y: loss(X, y), (jnp.asarray(P),), (jnp.asarray(direction),))
+    np.testing.assert_allclose(float(forward), np.sum(grad_y * direction), rtol=1e-9)
+    # float32: finite.
+    X32, P32 = X.astype(np.float32), P.astype(np.float32)
+    grads32 = jax.grad(_solution_loss(weights.astype(np.float32), index), argnums=(0, 1))(X32, P32)
+    assert all(np.isfinite(np.asarray(g)).all() for g in grads32)
+
+
+def test_gradients_of_degenerate_and_invalid_entries_are_zero_not_nan():
+    """A loss of the valid solutions only (invalid entries masked): a degenerate problem in the
+    batch (collinear world points, no valid solution) gets a zero gradient and leaves the other
+    problems' gradients as they are alone."""
+    rng = np.random.default_rng(6)
+    _, X, P = _triples(rng, 3)
+    X[1, 2] = 0.3 * X[1, 0] + 0.7 * X[1, 1]
+
+    def loss(X, y):
+        T_solutions, valid = jf.pose.p3p(X, y)
+        return jnp.sum(jnp.where(valid[..., None, None], T_solutions, 0.0) ** 2)
+
+    grad_X, grad_y = (np.asarray(g) for g in jax.grad(loss, argnums=(0, 1))(X, P))
+    assert np.isfinite(grad_X).all() and np.isfinite(grad_y).all()
+    assert not np.asarray(jf.pose.p3p(X[1], P[1])[1]).any()
+    np.testing.assert_array_equal(grad_X[1], 0.0)
+    np.testing.assert_array_equal(grad_y[1], 0.0)
+    alone = jax.grad(loss, argnums=(0, 1))(X[::2], P[::2])
+    np.testing.assert_allclose(grad_X[::2], np.asarray(alone[0]), rtol=1e-12)
+    np.testing.assert_allclose(grad_y[::2], np.asarray(alone[1]), rtol=1e-12)
