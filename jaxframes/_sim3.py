@@ -309,9 +309,9 @@ def _left_jacobian(xi: jax.Array) -> jax.Array:
     + C (s I + omega v^T - 2 v omega^T)` (subscripts: derivatives in `sigma` and `theta^2`,
     from the coefficients' own forms); with `Jl(omega) = a I + b hat(omega) + c omega omega^T`
     and `t . omega = A s`, `hat(t) Jl(omega) = a hat(t) + b (omega t^T - A s I) + c (t x omega)
-    omega^T`. Outer products and the scalar coefficients' derivatives only: differentiating
-    `exp` in seven directions differentiated the series again for every direction, and a
-    gradient of it compiled for minutes.
+    omega^T`. Outer products and the scalar coefficients' derivatives only: the derivative of
+    `exp` in seven directions, differentiated once more, compiled for minutes
+    (benchmarks/NOTES.md, Log).
     """
     v, omega, sigma, theta_sq = _parts(xi)
     one = jnp.ones_like(sigma)
@@ -322,16 +322,16 @@ def _left_jacobian(xi: jax.Array) -> jax.Array:
     w = cross(omega, u)
     s = dot(omega, v)[..., None]
     t = A * v + B * u + C * w
+    Jl_omega = _so3._combine(omega, a, b, c)
     left = 2 * (B_t * u + C_t * w) + c * cross(t, omega) - 2 * C * v  # times omega^T
     right = C * v + b * t  # omega times its transpose
     M = (
         left[..., :, None] * omega[..., None, :]
         + omega[..., :, None] * right[..., None, :]
         + _so3.hat(a * t - B * v)
-        + ((C - b * A) * s)[..., None] * eye_like(_so3.hat(v))
+        + ((C - b * A) * s)[..., None] * eye_like(Jl_omega)
     )
     scale_column = (A_s * v + B_s * u + C_s * w - t)[..., None]
-    Jl_omega = _so3._combine(omega, a, b, c)
     zeros = jnp.zeros_like(Jl_omega)
     rows = [
         jnp.concatenate([_so3._combine(omega, A - theta_sq * C, B, C), M, scale_column], axis=-1),
