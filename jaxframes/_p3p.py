@@ -210,6 +210,11 @@ def _misfit(depths: jax.Array, v: jax.Array, a: jax.Array) -> tuple[jax.Array, j
     return jnp.stack(residuals, axis=-1), jnp.stack(rows, axis=-2)
 
 
+def _newton_step(J: jax.Array, r: jax.Array) -> jax.Array:
+    """`J^-1 r` of (..., 3, 3) Jacobians and (..., 3) misfits, by the adjugate."""
+    return jnp.sum(adjugate3(J) * r[..., None, :], axis=-1) / det3(J)[..., None]
+
+
 def _polish(depths: jax.Array, v: jax.Array, a: jax.Array, steps: int) -> jax.Array:
     """Newton steps on `Q_ij(l) = a_ij` (three equations, three unknowns), each taken only where
     it decreases the misfit (near a double root the Jacobian is nearly singular)."""
@@ -217,8 +222,7 @@ def _polish(depths: jax.Array, v: jax.Array, a: jax.Array, steps: int) -> jax.Ar
     J: jax.Array
     r, J = _misfit(depths, v, a)
     for _ in range(steps):
-        step = jnp.sum(adjugate3(J) * r[..., None, :], axis=-1) / det3(J)[..., None]
-        moved = depths - step
+        moved = depths - _newton_step(J, r)
         r_moved, J_moved = _misfit(moved, v, a)
         better = (dot(r_moved, r_moved) < dot(r, r))[..., None]
         depths = jnp.where(better, moved, depths)
@@ -275,7 +279,7 @@ def _implicit_depths(depths: jax.Array, ok: jax.Array, v: jax.Array, a: jax.Arra
     J = jax.lax.stop_gradient(J)
     regular = ok & (det3(J) != 0)
     J = jnp.where(regular[..., None, None], J, eye_like(J))
-    step = jnp.sum(adjugate3(J) * r[..., None, :], axis=-1) / det3(J)[..., None]
+    step = _newton_step(J, r)
     return depths - (step - jax.lax.stop_gradient(step))
 
 
