@@ -133,21 +133,23 @@ def _required_rounds(inliers: jax.Array, n: jax.Array, confidence: float) -> jax
     return jnp.where(miss > 0, jnp.where(miss < 1, rounds, jnp.inf), 0.0)
 
 
-def _step(options: _Options, K, P, uv, usable, dist, n, order, rays, key):
-    """One lane of a step: `samples_per_step` samples of one problem, solved and scored; the
-    best pose by MSAC cost, its cost (inf if none is valid) and its inliers' number."""
-    model = options.distortion_model
+def _sample(options: _Options, P, n, order, rays, key):
+    """One lane's draws: (S, 3) triples of distinct usable points (`samples_per_step` of them),
+    their (S, 3, 3) world points and bearings, and (_PREVIEW,) the preview's points."""
     # One draw of uniforms for the lane: its samples' points, then its preview's points.
     samples = options.samples_per_step
     u = jax.random.uniform(key, (3 * samples + _PREVIEW,))
     triples = order[_distinct_triples(u[: 3 * samples].reshape(samples, 3), n)]
-    # Written out once: XLA would otherwise fuse the solver into each pose's scoring and
-    # repeat it there.
-    T, valid = materialize(_p3p(P[triples], rays[triples], derivatives=False))
-    T, valid = T.reshape(-1, 4, 4), valid.reshape(-1)
-    # A preview on a random subset of the points, then the most promising poses on all.
     picks = (u[3 * samples :] * n.astype(u.dtype)).astype(jnp.int32)
     subset = order[jnp.clip(picks, 0, jnp.maximum(n - 1, 0))]
+    return triples, P[triples], rays[triples], subset
+
+
+def _score(options: _Options, K, P, uv, usable, dist, triples, subset, T, valid):
+    """One lane's (4 S, 4, 4) poses of its (S, 3) `triples`, scored: the best pose by MSAC
+    cost, its cost (inf if none is valid) and its inliers' number."""
+    model = options.distortion_model
+    # A preview on a random subset of the points, then the most promising poses on all.
     # A sample's own points fit its poses by construction: they do not count in its preview
     # (else most poses of wrong samples would tie with the right ones).
     own = jnp.any(subset[None, :, None] == triples[:, None, :], axis=-1)  # (S, _PREVIEW)
@@ -184,11 +186,11 @@ def _search(options: _Options, K, P, uv, usable, dist, key):
     """The sampling loop of B problems: per problem the best pose by MSAC cost, whether one
     was found, and the samples drawn.
 
-    Each step runs B lanes of `samples_per_step` samples (`_step`). A problem searches until
-    its samples reach `_required_rounds` of its best pose's inliers or `max_rounds`; the
-    lanes of problems that have stopped go to those still searching (`_lanes`), so a batch
-    takes about as many steps as its problems' samples need in all, not as many as its
-    slowest problem needs alone."""
+    Each step runs B lanes of `samples_per_step` samples (drawn by `_sample`, solved by `p3p`,
+    scored by `_score`). A problem searches until its samples reach `_required_rounds` of its
+    best pose's inliers or `max_rounds`; the lanes of problems that have stopped go to those
+    still searching (`_lanes`), so a batch takes about as many steps as its problems' samples
+    need in all, not as many as its slowest problem needs alone."""
     B = P.shape[0]
     n = jnp.sum(usable, axis=-1, dtype=jnp.int32)
     order = jnp.argsort(~usable, axis=-1, stable=True)  # the usable points first
@@ -203,11 +205,21 @@ def _search(options: _Options, K, P, uv, usable, dist, key):
         key, sub = jax.random.split(key)
         problem, idle, lanes = _lanes(searching(state), rounds, options)
 
-        def one_lane(p, key):
+        def score(p, *lane):
             d = None if dist is None else dist[p]
-            return _step(options, K[p], P[p], uv[p], usable[p], d, n[p], order[p], rays[p], key)
+            return _score(options, K[p], P[p], uv[p], usable[p], d, *lane)
 
-        cost, T, count = jax.vmap(one_lane)(problem, jax.random.split(sub, B))
+        sample = functools.partial(_sample, options)
+        keys = jax.random.split(sub, B)
+        triples, X, y, subset = jax.vmap(sample)(
+            P[problem], n[problem], order[problem], rays[problem], keys
+        )
+        # All lanes' samples in one call, outside the `vmap` (which would trace it again for
+        # its batch), written out once: XLA would otherwise fuse the solver into each pose's
+        # scoring and repeat it there.
+        T, valid = materialize(_p3p(X, y, derivatives=False))
+        T, valid = T.reshape(B, -1, 4, 4), valid.reshape(B, -1)
+        cost, T, count = jax.vmap(score)(problem, triples, subset, T, valid)
         # Per problem, the best of its lanes (the first on ties).
         cost = jnp.where(idle, jnp.inf, cost)
         lowest = jnp.full(B, jnp.inf, cost.dtype).at[problem].min(cost)
