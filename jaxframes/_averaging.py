@@ -12,11 +12,15 @@ angle has the density `(1 - cos theta) / pi` on [0, pi].
 
 from __future__ import annotations
 
+import functools
+from collections.abc import Callable
+from typing import NamedTuple
+
 import jax
 import jax.numpy as jnp
 from jax.typing import ArrayLike
 
-from . import _se3
+from . import _se3, _so3
 from ._frames import _assemble, invert_rigid
 from ._matrix import matmul, transpose
 from ._quaternion import to_matrix
@@ -66,6 +70,64 @@ def _tangents(A: jax.Array, R: jax.Array) -> jax.Array:
     return log(matmul(transpose(A)[..., None, :, :], R))
 
 
+class _Group(NamedTuple):
+    """What the Karcher mean's derivative needs of a matrix Lie group."""
+
+    local: Callable[[jax.Array, jax.Array], jax.Array]  # (A, X_i) -> log(A^-1 X_i)
+    exp: Callable[[jax.Array], jax.Array]
+    left_jacobian_inverse: Callable[[jax.Array], jax.Array]
+    hat: Callable[[jax.Array], jax.Array]
+
+
+_SO3 = _Group(_tangents, exp, _so3.left_jacobian_inverse, _so3.hat)
+_SE3 = _Group(
+    lambda A, T: _se3.log(matmul(invert_rigid(A)[..., None, :, :], T)),
+    _se3.exp,
+    _se3.left_jacobian_inverse,
+    _se3.hat,
+)
+
+
+@functools.partial(jax.custom_jvp, nondiff_argnums=(0,))
+def _karcher(group: _Group, A: jax.Array, X: jax.Array, w: jax.Array) -> jax.Array:
+    """`A`, a zero of `sum_i w_i log(A^-1 X_i)` (the Karcher mean of the set X (..., N, k, k)
+    with weights w (..., N)), differentiated as the exact zero (`_karcher_jvp`), not through
+    the steps that found it."""
+    return A
+
+
+@_karcher.defjvp
+def _karcher_jvp(group: _Group, primals, tangents):
+    # Implicit differentiation of F = sum_i w_i v_i = 0, v_i = log(A^-1 X_i). With
+    # A -> A exp(delta), v_i -> log(exp(-delta) A^-1 X_i) ~= v_i - Jl^-1(v_i) delta, so
+    # 0 = dF = sum_i w_i (dv_i - Jl^-1(v_i) delta) + dw_i v_i, where dv_i is v_i's derivative
+    # in the data: delta = H^-1 sum_i (w_i dv_i + dw_i v_i), H = sum_i w_i Jl^-1(v_i). Reverse
+    # mode through the fixed-point steps compiled about ten times slower than the forward pass
+    # (benchmarks/NOTES.md, "Log").
+    A, X, w = primals
+    _, dX, dw = tangents
+    v, dv = jax.jvp(lambda X: group.local(A, X), (X,), (dX,))  # (..., N, k)
+    H = jnp.sum(w[..., None, None] * group.left_jacobian_inverse(v), axis=-3)
+    rhs = jnp.sum(w[..., None] * dv + dw[..., None] * v, axis=-2)
+    delta = jnp.linalg.solve(H, rhs[..., None])[..., 0]
+    return A, matmul(A, group.hat(delta))  # d/dt A exp(t delta) at t = 0
+
+
+def _geodesic(group: _Group, start: jax.Array, X: jax.Array, w: jax.Array, iterations: int):
+    """The Karcher mean of X (..., N, k, k) with weights w (..., N): `iterations` fixed-point
+    steps `A <- A exp(sum_i w_i v_i / sum_i w_i)` from `start`, on held input, with the exact
+    mean's derivative (`_karcher`)."""
+    X_held, w_held = jax.lax.stop_gradient((X, w))
+    total = jnp.sum(w_held, axis=-1)[..., None]
+
+    def step(_, A):
+        v = group.local(A, X_held)
+        return matmul(A, group.exp(jnp.sum(w_held[..., None] * v, axis=-2) / total))
+
+    A = jax.lax.fori_loop(0, iterations, step, jax.lax.stop_gradient(start))
+    return _karcher(group, A, X, w)
+
+
 def mean(
     R: ArrayLike,
     weights: ArrayLike | None = None,
@@ -85,8 +147,10 @@ def mean(
       iterations: fixed-point steps of the geodesic mean.
 
     Returns:
-      (..., 3, 3) rotation matrices. Differentiable (the chordal mean's projection by its
-      implicit derivative, the geodesic one through its steps).
+      (..., 3, 3) rotation matrices. Differentiable in both modes: the chordal mean's
+      projection by its implicit derivative, the geodesic mean as the exact Karcher mean
+      (implicit differentiation of `sum_i w_i log(R^T R_i) = 0` at the result, not through
+      the steps), so it holds once the steps have converged, whatever `iterations`.
 
     Raises:
       ValueError: bad shapes, an unknown method, iterations < 1.
@@ -95,12 +159,7 @@ def mean(
     R, w = _weighted_set(R, weights, "R", (3, 3))
     average = _chordal(R, w)
     if method == "geodesic":
-        total = jnp.sum(w, axis=-1)[..., None]
-
-        def step(_, A):
-            return matmul(A, exp(jnp.sum(w[..., None] * _tangents(A, R), axis=-2) / total))
-
-        average = jax.lax.fori_loop(0, iterations, step, average)
+        average = _geodesic(_SO3, average, R, w, iterations)
     return average
 
 
@@ -158,7 +217,8 @@ def mean_frames(
       iterations: fixed-point steps of the geodesic mean.
 
     Returns:
-      (..., 4, 4) rigid frames.
+      (..., 4, 4) rigid frames. Differentiable in both modes; the geodesic mean's derivative
+      is that of the exact mean (implicit, as in `so3.mean`).
 
     Raises:
       ValueError: bad shapes, an unknown method, iterations < 1.
@@ -169,12 +229,7 @@ def mean_frames(
     t = jnp.sum(w[..., None] * T[..., :3, 3], axis=-2) / total
     average = _assemble(_chordal(T[..., :3, :3], w), t)
     if method == "geodesic":
-
-        def step(_, A):
-            xi = _se3.log(matmul(invert_rigid(A)[..., None, :, :], T))
-            return matmul(A, _se3.exp(jnp.sum(w[..., None] * xi, axis=-2) / total))
-
-        average = jax.lax.fori_loop(0, iterations, step, average)
+        average = _geodesic(_SE3, average, T, w, iterations)
     return average
 
 

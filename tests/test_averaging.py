@@ -128,3 +128,57 @@ def test_frame_means():
     geodesic = np.asarray(jf.se3.mean(T, w, method="geodesic", iterations=40))
     xi = np.asarray(jf.se3.log(np.linalg.inv(geodesic)[None] @ T))
     assert np.abs(np.einsum("n,ni->i", w, xi)).max() < 1e-10
+
+
+def _frames_from(R, t):
+    T = np.zeros(R.shape[:-2] + (4, 4))
+    T[..., :3, :3], T[..., :3, 3], T[..., 3, 3] = R, t, 1.0
+    return T
+
+
+@pytest.mark.float64("central differences of float64 means to 1e-6")
+@pytest.mark.parametrize("group", ["so3", "se3"])
+@pytest.mark.parametrize("sigma", [0.3, 1.2])
+def test_geodesic_mean_derivatives_match_central_differences(group, sigma):
+    """The Karcher mean's derivative with respect to each element's right perturbation and to
+    the weights, reverse and forward mode, against central differences of a converged mean."""
+    rng = np.random.default_rng(5)
+    n = 6
+    R = _spread(rng, n, sigma)
+    if group == "so3":
+        X, size, mean, retract = R, 3, jf.so3.mean, jf.so3.retract
+    else:
+        X, size, mean = _frames_from(R, rng.normal(size=(n, 3))), 6, jf.se3.mean
+        retract = jf.se3.retract
+    w0 = rng.uniform(0.5, 2.0, n)
+    C = rng.normal(size=X.shape[-2:])
+
+    def loss(eps, w):
+        average = mean(retract(jnp.asarray(X), eps), w, method="geodesic", iterations=80)
+        return jnp.sum(jnp.asarray(C) * average)
+
+    eps0 = np.zeros((n, size))
+    g_eps, g_w = jax.grad(loss, argnums=(0, 1))(jnp.asarray(eps0), jnp.asarray(w0))
+    direction = (rng.normal(size=eps0.shape), rng.normal(size=n))
+    _, forward = jax.jvp(loss, (jnp.asarray(eps0), jnp.asarray(w0)), direction)
+    h = 1e-6
+    for base, grad, which in ((eps0, g_eps, 0), (w0, g_w, 1)):
+        for index in np.ndindex(base.shape):
+            step = np.zeros_like(base)
+            step[index] = h
+            args_plus, args_minus = [eps0, w0], [eps0, w0]
+            args_plus[which], args_minus[which] = base + step, base - step
+            central = (float(loss(*args_plus)) - float(loss(*args_minus))) / (2 * h)
+            assert abs(float(grad[index]) - central) <= 1e-6 * (1 + abs(central)), (
+                which,
+                index,
+                float(grad[index]),
+                central,
+            )
+    expected = np.sum(np.asarray(g_eps) * direction[0]) + np.sum(np.asarray(g_w) * direction[1])
+    assert abs(float(forward) - expected) <= 1e-9 * (1 + abs(expected))
+    # float32: finite.
+    g32 = jax.grad(loss, argnums=(0, 1))(
+        jnp.asarray(eps0, jnp.float32), jnp.asarray(w0, jnp.float32)
+    )
+    assert all(np.isfinite(np.asarray(g)).all() for g in g32)
