@@ -71,7 +71,7 @@ def _tangents(A: jax.Array, R: jax.Array) -> jax.Array:
 
 
 class _Group(NamedTuple):
-    """What the Karcher mean's derivative needs of a matrix Lie group."""
+    """What the Karcher mean's steps and derivative need of a matrix Lie group."""
 
     local: Callable[[jax.Array, jax.Array], jax.Array]  # (A, X_i) -> log(A^-1 X_i)
     exp: Callable[[jax.Array], jax.Array]

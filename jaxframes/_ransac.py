@@ -63,6 +63,11 @@ class RansacResult:
 # 0.9^32 = 3 %).
 _PREVIEW = 32
 _FINALISTS = 8
+# The preview's MSAC threshold, in inlier thresholds. A pose from a noisy all-inlier sample is
+# often off by more than the threshold away from its own three points; at 90 % outliers (1 px
+# noise, 4 px threshold) about a quarter of such poses saw none of their preview's other
+# inliers within 4 px, and so tied with the wrong poses (benchmarks/NOTES.md, "Log").
+_PREVIEW_SCALE = 3.0
 
 
 @dataclasses.dataclass(frozen=True)
@@ -155,7 +160,7 @@ def _score(options: _Options, K, P, uv, usable, dist, triples, subset, T, valid)
     own = jnp.any(subset[None, :, None] == triples[:, None, :], axis=-1)  # (S, _PREVIEW)
     own = jnp.repeat(own, 4, axis=0)  # the four poses of each sample
     preview = jnp.where(own, jnp.inf, _errors(K, T, P[subset], uv[subset], dist, model))
-    preview = _msac(preview, jnp.ones(_PREVIEW, bool), options.threshold)
+    preview = _msac(preview, jnp.ones(_PREVIEW, bool), _PREVIEW_SCALE * options.threshold)
     _, top = jax.lax.top_k(-jnp.where(valid, preview, jnp.inf), _FINALISTS)
     T, valid = T[top], valid[top]
     e2 = _errors(K, T, P, uv, dist, model)
