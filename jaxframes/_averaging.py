@@ -104,8 +104,10 @@ def _karcher_jvp(group: _Group, primals, tangents):
     # in the data: delta = H^-1 sum_i (w_i dv_i + dw_i v_i), H = sum_i w_i Jl^-1(v_i). Reverse
     # mode through the fixed-point steps compiled about ten times slower than the forward pass
     # (benchmarks/NOTES.md, "Log").
-    A, X, w = primals
+    _, X, w = primals
     _, dX, dw = tangents
+    # The rule's own use of A is differentiated as the mean too (second derivatives).
+    A = _karcher(group, *primals)
     v, dv = jax.jvp(lambda X: group.local(A, X), (X,), (dX,))  # (..., N, k)
     H = jnp.sum(w[..., None, None] * group.left_jacobian_inverse(v), axis=-3)
     rhs = jnp.sum(w[..., None] * dv + dw[..., None] * v, axis=-2)

@@ -2,14 +2,15 @@
 
 Each step draws batches of minimal samples (three distinct usable points) from a `jax.random`
 key, solves each by `p3p` (up to four poses), previews every pose on a few random points
-(its sample's own left out) and scores the best previews on all points with the MSAC cost
-`sum_i min(e_i^2, threshold^2)` (Torr and Zisserman 2000; a point behind the camera costs
-`threshold^2`). A problem's search stops once its best pose's inlier ratio `w` makes a sample
-of three inliers likely enough: after `log(1 - confidence) / log(1 - w^3)` samples (Fischler
-and Bolles 1981), or at `max_rounds`. A step of B problems runs B lanes of samples; the lanes
-of problems that have stopped go to those still searching. The best pose is then refined by
-`refine` on its inliers and its inliers recomputed, `local_rounds` times (the local
-optimisation of Chum, Matas and Kittler 2003, run once on the winner).
+(its sample's own left out; the preview's cost with three times the threshold) and scores the
+best previews on all points with the MSAC cost `sum_i min(e_i^2, threshold^2)` (Torr and
+Zisserman 2000; a point behind the camera costs `threshold^2`). A problem's search stops once
+its best pose's inlier ratio `w` makes a sample of three inliers likely enough: after
+`log(1 - confidence) / log(1 - w^3)` samples (Fischler and Bolles 1981), or at `max_rounds`. A
+step of B problems runs B lanes of samples; the lanes of problems that have stopped go to those
+still searching. The best pose is then refined by `refine` on its inliers and its inliers
+recomputed, `local_rounds` times (the local optimisation of Chum, Matas and Kittler 2003, run
+once on the winner).
 """
 
 from __future__ import annotations
@@ -347,7 +348,8 @@ def ransac(
       mask: optional (..., N) booleans; false entries (padding) are ignored.
       distortion: optional coefficients of `distortion_model` (OpenCV's (..., 4 | 5 | 8) by
         default).
-      threshold: the inlier threshold on the reprojection error, pixels.
+      threshold: the inlier threshold on the reprojection error, pixels (the preview of
+        each sample's poses uses three times this).
       confidence: the probability of having drawn one all-inlier sample when the search
         stops early.
       max_rounds: the most samples per problem (rounded up to whole lanes).

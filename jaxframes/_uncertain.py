@@ -371,8 +371,10 @@ def _optimum_jvp(primals, tangents):
     # it differs from the cost's Hessian in d by terms in g, zero at the optimum. The steps'
     # own derivative agrees at convergence but compiles slower, the more so the more
     # iterations (benchmarks/NOTES.md, "Log").
-    T_fused, T_i, information = primals
+    _, T_i, information = primals
     _, d_T_i, d_information = tangents
+    # The rule's own use of T* is differentiated as the minimiser too (second derivatives).
+    T_fused = _optimum(*primals)
     r, d_r = jax.jvp(
         lambda T_i: _se3.log(matmul(invert_rigid(T_i), T_fused[..., None, :, :])), (T_i,), (d_T_i,)
     )

@@ -7,6 +7,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from _samples import finite_difference_jacobian
 from scipy import stats
 from scipy.spatial.transform import Rotation
 
@@ -154,8 +155,9 @@ def test_geodesic_mean_derivatives_match_central_differences(group, sigma):
     C = rng.normal(size=X.shape[-2:])
 
     def loss(eps, w):
-        average = mean(retract(jnp.asarray(X), eps), w, method="geodesic", iterations=80)
-        return jnp.sum(jnp.asarray(C) * average)
+        X_, C_ = (jnp.asarray(a, eps.dtype) for a in (X, C))
+        average = mean(retract(X_, eps), w, method="geodesic", iterations=80)
+        return jnp.sum(C_ * average)
 
     eps0 = np.zeros((n, size))
     g_eps, g_w = jax.grad(loss, argnums=(0, 1))(jnp.asarray(eps0), jnp.asarray(w0))
@@ -182,3 +184,19 @@ def test_geodesic_mean_derivatives_match_central_differences(group, sigma):
         jnp.asarray(eps0, jnp.float32), jnp.asarray(w0, jnp.float32)
     )
     assert all(np.isfinite(np.asarray(g)).all() for g in g32)
+
+
+@pytest.mark.float64("central differences of float64 gradients to 1e-6")
+def test_geodesic_mean_second_derivatives_match_central_differences():
+    """`jax.hessian` of a loss of the Karcher mean against central differences of its
+    gradient: the implicit derivative is itself differentiated as the mean's."""
+    rng = np.random.default_rng(6)
+    R = jnp.asarray(_spread(rng, 4, 0.8))
+    C = jnp.asarray(rng.normal(size=(3, 3)))
+
+    def loss(eps):
+        return jnp.sum(C * jf.so3.mean(jf.so3.retract(R, eps), method="geodesic", iterations=80))
+
+    eps0 = jnp.zeros((4, 3))
+    central = finite_difference_jacobian(jax.jit(jax.grad(loss)), eps0, h=1e-5)
+    np.testing.assert_allclose(jax.hessian(loss)(eps0), central, rtol=1e-6, atol=1e-7)

@@ -770,3 +770,21 @@ def test_errors_under_jit():
         jax.jit(lambda T: U.compose(T, np.eye(5), T, S6))(T4)
     with pytest.raises(ValueError, match="T_other must have shape"):
         jax.vmap(lambda T: U.mahalanobis(T, S6, T[:3]))(np.stack([T4] * 2))
+
+
+@pytest.mark.float64("central differences of float64 gradients to 1e-5")
+def test_fuse_second_derivatives_match_central_differences():
+    """`jax.hessian` of a loss of the fused frame against central differences of its gradient:
+    the implicit derivative is itself differentiated as the minimiser's."""
+    rng = np.random.default_rng(7)
+    T = jf.se3.exp(jnp.asarray(0.3 * rng.normal(size=(3, 6))))
+    Sigma = jnp.asarray(np.stack([s * np.eye(6) for s in (0.01, 0.02, 0.03)]))
+    C = jnp.asarray(rng.normal(size=(4, 4)))
+
+    def loss(eps):
+        fused, _ = jf.uncertain.fuse(jf.se3.retract(T, eps), Sigma, iterations=30)
+        return jnp.sum(C * fused)
+
+    eps0 = jnp.zeros((3, 6))
+    central = finite_difference_jacobian(jax.jit(jax.grad(loss)), eps0, h=1e-5)
+    np.testing.assert_allclose(jax.hessian(loss)(eps0), central, rtol=1e-5, atol=1e-7)
