@@ -21,7 +21,7 @@ import jax.numpy as jnp
 from jax.typing import ArrayLike
 
 from . import _se3, _so3
-from ._frames import _assemble, invert_rigid
+from ._frames import _assemble
 from ._matrix import matmul, transpose
 from ._quaternion import to_matrix
 from ._so3 import _nearest_rotation, exp, log
@@ -81,7 +81,7 @@ class _Group(NamedTuple):
 
 _SO3 = _Group(_tangents, exp, _so3.left_jacobian_inverse, _so3.hat)
 _SE3 = _Group(
-    lambda A, T: _se3.log(matmul(invert_rigid(A)[..., None, :, :], T)),
+    lambda A, T: _se3.local(A[..., None, :, :], T),
     _se3.exp,
     _se3.left_jacobian_inverse,
     _se3.hat,

@@ -211,15 +211,14 @@ def _search(options: _Options, K, P, uv, usable, dist, key):
         key, sub = jax.random.split(key)
         problem, idle, lanes = _lanes(searching(state), rounds, options)
 
+        def sample(p, key):
+            return _sample(options, P[p], n[p], order[p], rays[p], key)
+
         def score(p, *lane):
             d = None if dist is None else dist[p]
             return _score(options, K[p], P[p], uv[p], usable[p], d, *lane)
 
-        sample = functools.partial(_sample, options)
-        keys = jax.random.split(sub, B)
-        triples, X, y, subset = jax.vmap(sample)(
-            P[problem], n[problem], order[problem], rays[problem], keys
-        )
+        triples, X, y, subset = jax.vmap(sample)(problem, jax.random.split(sub, B))
         # All lanes' samples in one call, outside the `vmap` (which would trace it again for
         # its batch), written out once: XLA would otherwise fuse the solver into each pose's
         # scoring and repeat it there.

@@ -21,6 +21,12 @@ def _spread(rng, n, sigma):
     return (centre * noise).as_matrix()
 
 
+def _frames_from(R, t):
+    T = np.zeros(R.shape[:-2] + (4, 4))
+    T[..., :3, :3], T[..., :3, 3], T[..., 3, 3] = R, t, 1.0
+    return T
+
+
 @pytest.mark.parametrize("sigma", [0.1, 1.0, 2.5])
 def test_chordal_mean_equals_scipy(sigma):
     rng = np.random.default_rng(0)
@@ -118,8 +124,7 @@ def test_frame_means():
     rng = np.random.default_rng(4)
     R = _spread(rng, 40, 0.4)
     t = rng.normal(size=(40, 3)) + [5.0, -2.0, 1.0]
-    T = np.zeros((40, 4, 4))
-    T[:, :3, :3], T[:, :3, 3], T[:, 3, 3] = R, t, 1.0
+    T = _frames_from(R, t)
     w = rng.uniform(0.5, 1.5, 40)
     chordal = np.asarray(jf.se3.mean(T, w))
     np.testing.assert_allclose(
@@ -129,12 +134,6 @@ def test_frame_means():
     geodesic = np.asarray(jf.se3.mean(T, w, method="geodesic", iterations=40))
     xi = np.asarray(jf.se3.log(np.linalg.inv(geodesic)[None] @ T))
     assert np.abs(np.einsum("n,ni->i", w, xi)).max() < 1e-10
-
-
-def _frames_from(R, t):
-    T = np.zeros(R.shape[:-2] + (4, 4))
-    T[..., :3, :3], T[..., :3, 3], T[..., 3, 3] = R, t, 1.0
-    return T
 
 
 @pytest.mark.float64("central differences of float64 means to 1e-6")
@@ -163,20 +162,10 @@ def test_geodesic_mean_derivatives_match_central_differences(group, sigma):
     g_eps, g_w = jax.grad(loss, argnums=(0, 1))(jnp.asarray(eps0), jnp.asarray(w0))
     direction = (rng.normal(size=eps0.shape), rng.normal(size=n))
     _, forward = jax.jvp(loss, (jnp.asarray(eps0), jnp.asarray(w0)), direction)
-    h = 1e-6
-    for base, grad, which in ((eps0, g_eps, 0), (w0, g_w, 1)):
-        for index in np.ndindex(base.shape):
-            step = np.zeros_like(base)
-            step[index] = h
-            args_plus, args_minus = [eps0, w0], [eps0, w0]
-            args_plus[which], args_minus[which] = base + step, base - step
-            central = (float(loss(*args_plus)) - float(loss(*args_minus))) / (2 * h)
-            assert abs(float(grad[index]) - central) <= 1e-6 * (1 + abs(central)), (
-                which,
-                index,
-                float(grad[index]),
-                central,
-            )
+    central_eps = finite_difference_jacobian(lambda eps: loss(eps, jnp.asarray(w0)), eps0)
+    central_w = finite_difference_jacobian(lambda w: loss(jnp.asarray(eps0), w), w0)
+    np.testing.assert_allclose(g_eps, central_eps, rtol=1e-6, atol=1e-6)
+    np.testing.assert_allclose(g_w, central_w, rtol=1e-6, atol=1e-6)
     expected = np.sum(np.asarray(g_eps) * direction[0]) + np.sum(np.asarray(g_w) * direction[1])
     assert abs(float(forward) - expected) <= 1e-9 * (1 + abs(expected))
     # float32: finite.
