@@ -10,7 +10,8 @@ its best pose's inlier ratio `w` makes a sample of three inliers likely enough: 
 step of B problems runs B lanes of samples; the lanes of problems that have stopped go to those
 still searching. The best pose is then refined by `refine` on its inliers and its inliers
 recomputed, `local_rounds` times (the local optimisation of Chum, Matas and Kittler 2003, run
-once on the winner).
+once on the winner); with two rounds or more, the first takes its inliers within three
+thresholds, as the preview does (the same paper's iterative scheme shrinks its threshold so).
 """
 
 from __future__ import annotations
@@ -64,11 +65,13 @@ class RansacResult:
 # 0.9^32 = 3 %).
 _PREVIEW = 32
 _FINALISTS = 8
-# The preview's MSAC threshold, in inlier thresholds. A pose from a noisy all-inlier sample is
-# often off by more than the threshold away from its own three points; at 90 % outliers (1 px
-# noise, 4 px threshold) about a quarter of such poses saw none of their preview's other
-# inliers within 4 px, and so tied with the wrong poses (benchmarks/NOTES.md, "Log").
-_PREVIEW_SCALE = 3.0
+# The preview's MSAC threshold and the first local round's inlier window, in inlier
+# thresholds. A pose from a noisy all-inlier sample is often off by more than the threshold
+# away from its own three points; at 90 % outliers (1 px noise, 4 px threshold) about a quarter
+# of such poses saw none of their preview's other inliers within 4 px, and so tied with the
+# wrong poses, and a refinement on the few inliers within 4 px can stop short of the pose
+# (benchmarks/NOTES.md, "Log").
+_WIDE = 3.0
 
 
 @dataclasses.dataclass(frozen=True)
@@ -77,7 +80,7 @@ class _Options:
     confidence: float
     max_rounds: int
     samples_per_step: int
-    min_inliers: int
+    min_inliers: int | None
     local_rounds: int
     distortion_model: str = "opencv"
 
@@ -161,7 +164,7 @@ def _score(options: _Options, K, P, uv, usable, dist, triples, subset, T, valid)
     own = jnp.any(subset[None, :, None] == triples[:, None, :], axis=-1)  # (S, _PREVIEW)
     own = jnp.repeat(own, 4, axis=0)  # the four poses of each sample
     preview = jnp.where(own, jnp.inf, _errors(K, T, P[subset], uv[subset], dist, model))
-    preview = _msac(preview, jnp.ones(_PREVIEW, bool), _PREVIEW_SCALE * options.threshold)
+    preview = _msac(preview, jnp.ones(_PREVIEW, bool), _WIDE * options.threshold)
     _, top = jax.lax.top_k(-jnp.where(valid, preview, jnp.inf), _FINALISTS)
     T, valid = T[top], valid[top]
     e2 = _errors(K, T, P, uv, dist, model)
@@ -250,11 +253,74 @@ def _search(options: _Options, K, P, uv, usable, dist, key):
     return best_T, jnp.isfinite(best_cost), rounds
 
 
-def _inliers(options: _Options, K, T, P, uv, usable, dist) -> jax.Array:
-    """(B, N) the points within the threshold of (B, 4, 4) poses."""
+def _inliers(options: _Options, K, T, P, uv, usable, dist, scale: float = 1.0) -> jax.Array:
+    """(B, N) the points within `scale` thresholds of (B, 4, 4) poses."""
     errors = functools.partial(_errors, model=options.distortion_model)
     e2 = jax.vmap(errors)(K, T[:, None], P, uv, dist)[:, 0]
-    return usable & (e2 < options.threshold**2)
+    return usable & (e2 < (scale * options.threshold) ** 2)
+
+
+# The chance-based least number of inliers (`_chance_inliers`): the probability allowed for a
+# wrong pose to reach it, over all of a search's poses.
+_CHANCE = 1e-3
+
+
+def _chance_inliers(options: _Options, uv: jax.Array, usable: jax.Array) -> jax.Array:
+    """(B,) int32 the fewest inliers of a usable pose where `min_inliers` is None: more than a
+    wrong pose gathers by chance, except with probability `_CHANCE` over all `4 max_rounds`
+    poses a search may score.
+
+    A wrong pose fits its own sample's three points, and its refinement about one more; each
+    other point falls within its threshold by chance with probability `beta = pi t^2 / A`, `A`
+    the area of the usable pixels' bounding box (the outliers' extent, at most the image's;
+    a smaller area only raises `beta`). Their number is about Poisson with mean
+    `lambda = (n - 3) beta` (the non-randomness test of Chum and Matas, PROSAC, CVPR 2005, for
+    the most inliers of many poses): the count needed is `4 + k`, `k` the least with
+    `4 max_rounds P(Poisson(lambda) >= k) <= _CHANCE`."""
+    N = uv.shape[-2]
+    n = jnp.sum(usable, axis=-1)
+    lo = jnp.min(jnp.where(usable[..., None], uv, jnp.inf), axis=-2)
+    hi = jnp.max(jnp.where(usable[..., None], uv, -jnp.inf), axis=-2)
+    area = jnp.prod(jnp.where(n[:, None] > 0, hi - lo, 0.0), axis=-1)
+    disc = math.pi * options.threshold**2
+    beta = jnp.where(area > disc, disc / jnp.where(area > disc, area, 1.0), 1.0)
+    lam = jnp.maximum(n - 3, 0).astype(jnp.float32) * beta.astype(jnp.float32)
+    k = jnp.arange(N + 1, dtype=jnp.float32)[None, :]
+    log_pmf = k * jnp.log(jnp.maximum(lam, 1e-30))[:, None] - lam[:, None]
+    log_pmf = log_pmf - jax.lax.lgamma(k + 1)
+    tail = jnp.cumsum(jnp.exp(log_pmf)[:, ::-1], axis=-1)[:, ::-1]  # P(Poisson >= k)
+    k_min = jnp.sum(4 * options.max_rounds * tail > _CHANCE, axis=-1, dtype=jnp.int32)
+    return 4 + k_min
+
+
+def _local_optimisation(options: _Options, K, T, P, uv, usable, dist):
+    """`local_rounds` refinements of (B, 4, 4) poses on their inliers: `(T, inliers, ok,
+    status)`, the final poses and their inliers, and the last refinement's `ok` and status
+    (true and 0 without rounds). The first of two or more rounds takes the points within `_WIDE`
+    thresholds, the others those within the threshold.
+
+    Only the last round is differentiated: the rounds before choose its start and its inliers,
+    on which its optimum does not depend (`refine`'s implicit derivative)."""
+    held = jax.lax.stop_gradient((K, P, uv, dist))
+    wide = _WIDE if options.local_rounds > 1 else 1.0
+    inliers = _inliers(options, K, T, P, uv, usable, dist, wide)
+    ok = jnp.ones(P.shape[0], bool)
+    status = jnp.zeros(P.shape[0], jnp.int32)
+    for i in range(options.local_rounds):
+        K_i, P_i, uv_i, dist_i = held if i < options.local_rounds - 1 else (K, P, uv, dist)
+        result = refine(
+            K_i,
+            T,
+            P_i,
+            uv_i,
+            mask=inliers,
+            distortion=dist_i,
+            distortion_model=options.distortion_model,
+        )
+        T = cast(jax.Array, jnp.where(result.ok[:, None, None], result.T_cam_world, T))
+        ok, status = result.ok, result.status
+        inliers = _inliers(options, K, T, P, uv, usable, dist)
+    return T, inliers, ok, status
 
 
 @functools.partial(FastCompileJit, static_argnums=(0, 1, 2))
@@ -278,31 +344,16 @@ def _ransac_flat(options: _Options, K, P, uv, mask, dist, key) -> RansacResult:
     # follows, with that selection held (a while loop has no reverse-mode derivative).
     K_held, P_held, uv_held, dist_held = jax.lax.stop_gradient((K, P, uv, dist))
     T, found, rounds = _search(options, K_held, P_held, uv_held, usable, dist_held, key)
-    inliers = _inliers(options, K, T, P, uv, usable, dist)
-    refined_ok = jnp.ones_like(found)
-    refined_status = jnp.zeros(P.shape[0], jnp.int32)
-    for i in range(options.local_rounds):
-        # Only the last round is differentiated: the rounds before choose its start and its
-        # inliers, on which its optimum does not depend (`refine`'s implicit derivative).
-        held = i < options.local_rounds - 1
-        K_i, P_i, uv_i, dist_i = (K_held, P_held, uv_held, dist_held) if held else (K, P, uv, dist)
-        result = refine(
-            K_i,
-            T,
-            P_i,
-            uv_i,
-            mask=inliers,
-            distortion=dist_i,
-            distortion_model=options.distortion_model,
-        )
-        T = cast(jax.Array, jnp.where(result.ok[:, None, None], result.T_cam_world, T))
-        refined_ok, refined_status = result.ok, result.status
-        inliers = _inliers(options, K, T, P, uv, usable, dist)
+    T, inliers, refined_ok, refined_status = _local_optimisation(options, K, T, P, uv, usable, dist)
     count = jnp.sum(inliers, axis=-1, dtype=jnp.int32)
     n = jnp.sum(usable, axis=-1, dtype=jnp.int32)
     status = jnp.full(P.shape[0], Status.SUCCESS, jnp.int32)
     status = jnp.where(refined_ok, status, refined_status)
-    status = jnp.where(~found | (count < options.min_inliers), Status.TOO_FEW_INLIERS, status)
+    if options.min_inliers is None:
+        fewest = _chance_inliers(options, jax.lax.stop_gradient(uv), usable)
+    else:
+        fewest = jnp.full(P.shape[0], options.min_inliers, jnp.int32)
+    status = jnp.where(~found | (count < fewest), Status.TOO_FEW_INLIERS, status)
     status = jnp.where(degenerate, Status.DEGENERATE, status)
     status = jnp.where(n < 4, Status.TOO_FEW_POINTS, status)
     status = jnp.where(invalid, Status.INVALID_INPUT, status)
@@ -323,7 +374,7 @@ def ransac(
     confidence: float = 0.9999,
     max_rounds: int = 10000,
     samples_per_step: int = 64,
-    min_inliers: int = 6,
+    min_inliers: int | None = None,
     local_rounds: int = 2,
     distortion_model: str = "opencv",
 ) -> RansacResult:
@@ -353,7 +404,11 @@ def ransac(
         stops early.
       max_rounds: the most samples per problem (rounded up to whole lanes).
       samples_per_step: samples drawn and scored together in one lane.
-      min_inliers: the fewest inliers of a usable pose (fewer: TOO_FEW_INLIERS).
+      min_inliers: the fewest inliers of a usable pose (fewer: TOO_FEW_INLIERS). By default
+        (None) more than a wrong pose reaches by chance: with the threshold's disc covering
+        a fraction `beta` of the pixels' bounding box, 4 plus the least `k` with `4
+        max_rounds P(Poisson((n - 3) beta) >= k) <= 1e-3`, `n` the usable points (9 for 200
+        points over 640x480 pixels at 4 px, 10 for 1000).
       local_rounds: refinements on the inliers after the search.
       distortion_model: the lens model, a name in `camera.DISTORTION_MODELS`.
 
@@ -374,7 +429,8 @@ def ransac(
         raise ValueError(
             f"threshold must be > 0 and confidence in (0, 1), got {threshold}, {confidence}"
         )
-    if min(max_rounds, samples_per_step, min_inliers) < 1 or local_rounds < 0:
+    fewest = 1 if min_inliers is None else min_inliers
+    if min(max_rounds, samples_per_step, fewest) < 1 or local_rounds < 0:
         raise ValueError(
             "max_rounds, samples_per_step and min_inliers must be >= 1 and local_rounds >= 0, "
             f"got {max_rounds}, {samples_per_step}, {min_inliers}, {local_rounds}"
@@ -384,7 +440,7 @@ def ransac(
         float(confidence),
         int(max_rounds),
         int(samples_per_step),
-        int(min_inliers),
+        None if min_inliers is None else int(min_inliers),
         int(local_rounds),
         distortion_model,
     )

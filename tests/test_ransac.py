@@ -158,6 +158,64 @@ def test_stopped_problems_hand_their_lanes_to_those_still_searching():
     assert not np.asarray(idle).any()
 
 
+def test_all_outliers_give_no_pose_however_many_points():
+    """Uniform pixels only: with 1000 of them, a wrong pose gathers 5-8 points within 4 px by
+    chance (the most of its search's poses, refined), so a fixed least count of 6 let about a
+    third of such problems through as successes. The default least count is above chance
+    (`_ransac._chance_inliers`); with it none gets through, and a solvable problem of the same
+    size still does."""
+    rng = np.random.default_rng(6)
+    X = rng.normal(size=(12, 1000, 3)) + np.array([0.0, 0.0, 6.0])
+    uv = rng.uniform([0, 0], [640, 480], size=(12, 1000, 2))
+    T = np.eye(4)
+    T[:3, 3] = rng.normal(size=3) * 0.3
+    inliers = slice(900, None)  # the last problem: 10 % inliers
+    uv[-1, inliers] = np.asarray(jf.camera.project(K, X[-1, inliers] + T[:3, 3]))
+    uv[-1, inliers] += rng.normal(size=(100, 2))
+    result = jf.pose.ransac(K, X, uv, key=jax.random.key(0))
+    status = np.asarray(result.status)
+    np.testing.assert_array_equal(status[:-1], Status.TOO_FEW_INLIERS)
+    assert status[-1] == Status.SUCCESS
+    assert _rotation_error_deg(result.T_cam_world[-1], T) < 0.5
+    fixed = jf.pose.ransac(K, X, uv, key=jax.random.key(0), min_inliers=6)
+    assert np.asarray(fixed.ok)[:-1].any()  # what the fixed count of 6 let through
+
+
+def test_local_optimisation_recovers_from_a_noisy_start():
+    """At 90 % outliers a pose from a noisy all-inlier sample can be a few degrees off, with
+    few of its 20 inliers within the threshold but most within three. From starts 2.5 degrees
+    off (rotated about the inliers' centroid) the local optimisation ends within 0.5 degrees,
+    with 19 or 20 of the inliers and at most one outlier. Its first round's wide window is what
+    makes it: with both rounds at the threshold, two of these six end 2.5 and 10.7 degrees off
+    (one refinement failing on its 2 inliers)."""
+    rng = np.random.default_rng(0)
+    scenes = [_scene(rng, 0.9) for _ in range(6)]
+    T, X, uv, truth = (np.stack(a) for a in zip(*scenes, strict=True))
+    axis = rng.normal(size=(6, 3))
+    R = np.asarray(
+        jf.so3.exp(
+            jnp.asarray(axis * np.radians(2.5) / np.linalg.norm(axis, axis=-1, keepdims=True))
+        )
+    )
+    centre = np.stack([X[b, truth[b]].mean(0) for b in range(6)])
+    turn = np.broadcast_to(np.eye(4), (6, 4, 4)).copy()
+    turn[:, :3, :3] = R
+    turn[:, :3, 3] = centre - np.einsum("bij,bj->bi", R, centre)
+    options = _ransac._Options(4.0, 0.9999, 10000, 64, 6, 2)
+    K_, start, X_, uv_ = (
+        jnp.asarray(a, jnp.float32) for a in (np.broadcast_to(K, (6, 3, 3)), T @ turn, X, uv)
+    )
+    usable = jnp.ones((6, N), bool)
+    near = np.asarray(_ransac._inliers(options, K_, start, X_, uv_, usable, None)).sum(-1)
+    assert (near < 6).any(), near  # some starts see few inliers within the threshold
+    T_end, inliers, ok, _ = _ransac._local_optimisation(options, K_, start, X_, uv_, usable, None)
+    assert np.asarray(ok).all()
+    assert (_rotation_error_deg(T_end, T) < 0.5).all(), _rotation_error_deg(T_end, T)
+    inliers = np.asarray(inliers)
+    assert (inliers[truth].reshape(6, -1).sum(-1) >= 19).all()
+    assert (inliers[~truth].reshape(6, -1).sum(-1) <= 1).all()
+
+
 @pytest.mark.parametrize("dtype", [np.float32, np.float64])
 def test_scores_without_distortion_equal_the_projection(dtype):
     """The scoring's element-wise pinhole (no distortion) against `camera.project`: the same
