@@ -4,6 +4,9 @@
     python benchmarks/bench_ransac.py                      # 100 problems per outlier ratio
     python benchmarks/bench_ransac.py --problems 1000 --ratios 0.5 0.9
     python benchmarks/bench_ransac.py --ratios --mixed   # one batch of mixed ratios
+    python benchmarks/bench_ransac.py --ratios --uniform # no inliers at all: poses reported
+    python benchmarks/bench_ransac.py --problems 1000 --ratios 0.9 --seed 1 --key 101 \
+        --solvers jaxframes colmap
 
 Problems: 200 points at depths 4-8 over a 640x480 image (f = 600 px), 1 px noise, the outliers
 uniform over the image; the inlier threshold 4 px for all three; success = rotation error
@@ -83,9 +86,17 @@ def _row(who, T_est, found, inliers, truth, T, seconds, compile_s=None):
     }
 
 
-def run_jaxframes(dtype, T, X, uv, truth, repeats):
+def uniform_problems(count: int, n: int, seed: int = 9):
+    """(X, uv) for `count` problems of `n` world points (`N(0, 1)` about depth 6) and pixels
+    uniform over the image, unrelated to them: every point an outlier."""
+    rng = np.random.default_rng(seed)
+    X = rng.normal(size=(count, n, 3)) + np.array([0.0, 0.0, 6.0])
+    return X, rng.uniform([0, 0], [640, 480], size=(count, n, 2))
+
+
+def run_jaxframes(dtype, T, X, uv, truth, repeats, key=0):
     args = (K.astype(dtype), X.astype(dtype), uv.astype(dtype))
-    key = jax.random.key(0)
+    key = jax.random.key(key)
     start = time.perf_counter()
     jax.block_until_ready(jf.pose.ransac(*args, key=key, threshold=THRESHOLD))
     first = time.perf_counter() - start
@@ -165,13 +176,14 @@ def run_opencv(T, X, uv, truth):
     return _loop("OpenCV solvePnPRansac AP3P, a loop", solve, T, X, uv, truth)
 
 
-def run_colmap(T, X, uv, truth):
+def _colmap_solver(threshold: float = THRESHOLD):
+    """`solve(X_k, uv_k)` for `_loop` by COLMAP's LO-RANSAC and refinement."""
     # COLMAP puts the centre of the top-left pixel at (0.5, 0.5).
     camera = pycolmap.Camera(
         model="PINHOLE", width=640, height=480, params=[600, 600, 320.5, 240.5]
     )
     options = pycolmap.AbsolutePoseEstimationOptions()
-    options.ransac.max_error = THRESHOLD
+    options.ransac.max_error = threshold
 
     def solve(X_k, uv_k):
         result = pycolmap.estimate_and_refine_absolute_pose(uv_k + 0.5, X_k, camera, options)
@@ -179,7 +191,39 @@ def run_colmap(T, X, uv, truth):
             return None
         return result["cam_from_world"].matrix(), np.asarray(result["inlier_mask"])
 
+    return solve
+
+
+def run_colmap(T, X, uv, truth):
+    solve = _colmap_solver()
     return _loop("COLMAP estimate_and_refine_absolute_pose, a loop", solve, T, X, uv, truth)
+
+
+def run_uniform() -> None:
+    """Problems without a single inlier (`uniform_problems`): how many each solver reports a
+    pose for (jaxframes float32 batched, with its default `min_inliers` and with 6)."""
+    print("| points | threshold px | problems | solver | poses reported |")
+    print("| ---: | ---: | ---: | --- | ---: |")
+    for n, threshold, count in (
+        (200, 4.0, 1000),
+        (1000, 4.0, 200),
+        (200, 12.0, 300),
+        (50, 4.0, 300),
+    ):
+        X, uv = uniform_problems(count, n)
+        args = (K.astype(np.float32), X.astype(np.float32), uv.astype(np.float32))
+        counts = {}
+        for label, fewest in (("default", None), ("6", 6)):
+            result = jf.pose.ransac(
+                *args, key=jax.random.key(1), threshold=threshold, min_inliers=fewest
+            )
+            counts[f"jaxframes ransac float32, min_inliers {label}"] = int(np.sum(result.ok))
+        solve = _colmap_solver(threshold)
+        counts["COLMAP estimate_and_refine_absolute_pose"] = sum(
+            solve(X[k], uv[k]) is not None for k in range(count)
+        )
+        for who, poses in counts.items():
+            print(f"| {n} | {threshold:g} | {count} | {who} | {poses} |", flush=True)
 
 
 def _ms(value) -> str:
@@ -194,32 +238,48 @@ def main() -> None:
     parser.add_argument(
         "--mixed", action="store_true", help="also one batch of 30 %% and 90 %% outlier problems"
     )
+    parser.add_argument("--uniform", action="store_true", help="also problems without inliers")
+    parser.add_argument("--seed", type=int, default=0, help="the problems' random seed")
+    parser.add_argument("--key", type=int, default=0, help="jaxframes' batched ransac key")
+    solvers = ["jaxframes", "jaxframes64", "single", "opencv", "colmap"]
+    parser.add_argument("--solvers", nargs="*", choices=solvers, default=solvers)
     args = parser.parse_args()
     print(f"{args.problems} problems per ratio, {jax.devices()[0].device_kind}")
     columns = "outliers | solver | success | rot err deg (median) | trans err (median) | recall"
     print(f"| {columns} | precision | ms/problem | ms one problem (median) | compile s |")
     print("| ---: | --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |")
-    sets = [(f"{r:.0%}", lambda r=r: problems(args.problems, r)) for r in args.ratios]
+    sets = [(f"{r:.0%}", lambda r=r: problems(args.problems, r, args.seed)) for r in args.ratios]
     if args.mixed:
         sets.append(("90 % at 30 %, 10 % at 90 %", lambda: mixed_problems(args.problems)))
     for label, make in sets:
         T, X, uv, truth = make()
-        rows = [run_jaxframes(np.float32, T, X, uv, truth, args.repeats)]
-        rows.append(run_jaxframes(np.float64, T, X, uv, truth, args.repeats))
-        if truth.ndim == 1:  # one ratio (the mixed batch is about batches)
-            rows.append(run_jaxframes_single(np.float32, T, X, uv, truth))
-        rows.append(run_opencv(T, X, uv, truth))
-        rows.append(run_colmap(T, X, uv, truth))
+        runs = {
+            "jaxframes": lambda: run_jaxframes(np.float32, T, X, uv, truth, args.repeats, args.key),
+            "jaxframes64": lambda: run_jaxframes(
+                np.float64, T, X, uv, truth, args.repeats, args.key
+            ),
+            "single": lambda: run_jaxframes_single(np.float32, T, X, uv, truth),
+            "opencv": lambda: run_opencv(T, X, uv, truth),
+            "colmap": lambda: run_colmap(T, X, uv, truth),
+        }
+        # One problem per call only for one ratio (the mixed batch is about batches).
+        rows = [
+            runs[name]()
+            for name in solvers
+            if name in args.solvers and (name != "single" or truth.ndim == 1)
+        ]
         for r in rows:
             # Later ratios reuse the first one's compiled program.
             cached = r["compile_s"] is None or r["compile_s"] < 2.0
             compile_s = "-" if cached else f"{r['compile_s']:.1f}"
             print(
-                f"| {label} | {r['who']} | {r['success']:.0%} | {r['rot_deg']:.4f} | "
+                f"| {label} | {r['who']} | {r['success']:.1%} | {r['rot_deg']:.4f} | "
                 f"{r['trans']:.5f} | {r['recall']:.3f} | {r['precision']:.3f} | "
                 f"{_ms(r['ms'])} | {_ms(r['latency_ms'])} | {compile_s} |",
                 flush=True,
             )
+    if args.uniform:
+        run_uniform()
 
 
 if __name__ == "__main__":
